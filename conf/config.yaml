@@ -1,0 +1,42 @@
+# lanebench: localize one recording with the paper's lane-ICP method and measure it.
+# Groups mirror the pipeline: dataset -> bev -> extractor -> localizer/backend -> logging.
+defaults:
+  - dataset: synthetic
+  - bev: default
+  - extractor: paper
+  - localizer: paper
+  - backend: custom
+  - logging: default
+  - _self_
+
+seed: 0  # every random choice (initial-pose pattern 'random', the synthetic world) flows from here
+
+metrics:
+  success:
+    position_m: 0.10     # a frame succeeds under this position error ...
+    heading_deg: 5.0     # ... and this heading error
+    flip_tolerance: 0.5  # |lateral error| within (1 +- this) lane widths = solid/dashed flip
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  callbacks:
+    aggregate:
+      _target_: lanebench.aggregate.AggregateCallback
+  help:
+    app_name: lanebench
+    header: |
+      lanebench: camera-only localization on lane markings against an aerial map (ICP),
+      measured against ground truth.
+
+        python -m lanebench                                   # built-in synthetic recording
+        python -m lanebench dataset=folder dataset.path=DIR   # your own recording
+        python -m lanebench +sweep=roi                        # multirun over ROI sizes + table
+    footer: |
+      Outputs per run: per_frame.csv, metrics.json, trajectory.tum, groundtruth.tum, run.rrd
+      (open with: rerun run.rrd). Use --cfg job to print the composed config.

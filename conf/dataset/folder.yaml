@@ -1,0 +1,4 @@
+# A recording folder in the shared format (dataset.yaml, map.yaml, camera.yaml, frames/ ...).
+kind: folder
+path: null        # required: dataset.path=/some/recording
+max_frames: null  # process only the first N frames (null = all)

@@ -1,0 +1,16 @@
+# The paper's localizer: heading-oriented ROI around the prediction, K initial poses,
+# ICP from each, lowest NN RMSE kept, next prediction = this result (no motion model).
+roi_length: 4.0               # metres along the predicted heading (must exceed the view: see README)
+roi_width: ${.roi_length}     # metres across (square by default)
+roi_forward_offset: 0.0
+n_initial: 9
+spread_xy: 0.10               # metres between neighbouring initial poses
+spread_yaw_deg: 5.0
+pattern: lattice              # lattice (deterministic) | random (seeded by `seed`)
+min_source_points: 30
+min_roi_points: 50
+max_nn_rmse: 0.25             # metres; a worse best fit keeps the prediction (flagged)
+motion: none                  # none (paper) | odometry (compose odometry increments)
+init: recording               # recording (dataset.yaml initial_pose) | groundtruth
+initial_pose: null            # explicit [x, y, yaw] overrides both
+init_perturbation: [0.0, 0.0, 0.0]  # [forward m, left m, yaw deg] added to the first pose

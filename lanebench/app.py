@@ -1,0 +1,259 @@
+"""Wire the pipeline stages from a Hydra config and run one recording end to end.
+
+recording -> BEV + onboard features -> paper localizer (ROI, K starts, ICP, lowest RMSE,
+propagation) -> metrics against ground truth -> per-frame CSV, metrics.json, TUM, .rrd.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from lanebench.camera import BevSpec, BirdsEyeView
+from lanebench.config import to_dataclass
+from lanebench.datasets import load_dataset
+from lanebench.errors import ConfigError, require
+from lanebench.features.aerial import AerialSettings, extract_aerial
+from lanebench.features.onboard import OnboardExtractor, OnboardSettings, lane_spacing
+from lanebench.geometry import compose, relative
+from lanebench.localizer import FrameEstimate, LocalizerSettings, PaperLocalizer
+from lanebench.metrics import SuccessCriteria, frame_errors, summarize
+from lanebench.recording import Recording, Trajectory, write_tum
+from lanebench.registration import make_backend
+
+
+@dataclass
+class RunOutputs:
+    """Where one run's results went, and its summary."""
+
+    directory: Path
+    summary: dict[str, Any]
+    table: pd.DataFrame
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write a file so that readers never see it half-written (temp file, then rename)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def initial_pose(rec: Recording, cfg: DictConfig) -> np.ndarray:
+    """First frame's starting pose: explicit, the recording's, or ground truth, then perturbed."""
+    source = cfg.init
+    if cfg.initial_pose is not None:
+        pose = np.array(list(cfg.initial_pose), dtype=np.float64)
+        require(pose.shape == (3,), "localizer.initial_pose", "must be [x, y, yaw]")
+    elif source == "groundtruth" or (source == "recording" and rec.initial_pose is None and rec.groundtruth is not None):
+        require(rec.groundtruth is not None, "localizer.init", f"{rec.root} has no groundtruth.csv to start from")
+        pose = rec.groundtruth.pose(0)
+    elif source == "recording":
+        if rec.initial_pose is None:
+            raise ConfigError(
+                "localizer.initial_pose",
+                f"{rec.root}/dataset.yaml has no initial_pose and no ground truth: pass localizer.initial_pose=[x,y,yaw]",
+            )
+        pose = rec.initial_pose
+    else:
+        raise ConfigError("localizer.init", f"must be 'recording' or 'groundtruth', got {source!r}")
+    dx, dy, dyaw_deg = (float(v) for v in cfg.init_perturbation)
+    return compose(pose, np.array([dx, dy, np.radians(dyaw_deg)]))
+
+
+def estimate_scale(rec: Recording, extractor: OnboardExtractor, lane_width: float, frames: int) -> float:
+    """Map lane width over the onboard lane spacing measured in the first frames (median)."""
+    spec = extractor.bev.spec
+    x_probe = spec.x_min + 0.3 * (spec.x_max - spec.x_min)
+    spacings = []
+    for i in range(min(frames, len(rec))):
+        sp = lane_spacing(extractor.extract(rec.image(i)).fits, x_probe)
+        if sp is not None and sp > 0:
+            spacings.append(sp)
+    if not spacings:
+        raise ConfigError("extractor.onboard.scale", f"auto: no two lane lines found in the first {frames} frames of {rec.root}")
+    return lane_width / float(np.median(spacings))
+
+
+def _frame_row(est: FrameEstimate, timestamp: float, map_res: float, times: dict[str, float]) -> dict[str, Any]:
+    best = est.best
+    return {
+        "frame": est.frame,
+        "timestamp": timestamp,
+        "x": est.pose[0],
+        "y": est.pose[1],
+        "yaw": est.pose[2],
+        "pred_x": est.predicted[0],
+        "pred_y": est.predicted[1],
+        "pred_yaw": est.predicted[2],
+        "status": est.status,
+        "nn_rmse_m": best.nn_rmse if best else np.nan,
+        "nn_rmse_px": best.nn_rmse / map_res if best else np.nan,
+        "inlier_rmse_m": best.inlier_rmse if best else np.nan,
+        "fitness": best.fitness if best else np.nan,
+        "iterations": best.iterations if best else 0,
+        "converged": best.converged if best else False,
+        "n_source": est.n_source,
+        "n_roi": len(est.roi_points),
+        **{f"time_{k}_ms": v * 1e3 for k, v in times.items()},
+    }
+
+
+def run(cfg: DictConfig, out_dir: Path) -> RunOutputs:
+    """Localize the configured recording; write per_frame.csv, metrics.json, TUM files, run.rrd."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rec = load_dataset(cfg.dataset)
+    n_frames = len(rec) if cfg.dataset.max_frames is None else min(len(rec), int(cfg.dataset.max_frames))
+    require(n_frames >= 1, "dataset.max_frames", "must be >= 1")
+
+    bev = BirdsEyeView(rec.camera, to_dataclass(BevSpec, cfg.bev, "bev"))
+    require(bev.valid.mean() > 0.01, "bev", f"the BEV area sees almost no ground through {rec.root}/camera.yaml")
+    onboard_settings = to_dataclass(OnboardSettings, cfg.extractor.onboard, "extractor.onboard", ignore=("scale",))
+    extractor = OnboardExtractor(bev, onboard_settings)
+    scale = cfg.extractor.onboard.scale
+    if scale == "auto":
+        lane_width = rec.lane_width or cfg.extractor.lane_width
+        require(
+            lane_width is not None, "extractor.lane_width", "scale=auto needs dataset.yaml lane_width or extractor.lane_width"
+        )
+        scale = estimate_scale(rec, extractor, float(lane_width), int(cfg.extractor.scale_frames))
+    require(isinstance(scale, int | float) and scale > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {scale!r}")
+    extractor.settings = OnboardSettings(**{**onboard_settings.__dict__, "scale": float(scale)})
+
+    aerial = extract_aerial(rec.map_image(), rec.map_info, to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"))
+    require(len(aerial.points) > 0, "extractor.aerial", f"no lane markings found in {rec.map_info.image}")
+
+    loc_settings = to_dataclass(
+        LocalizerSettings, cfg.localizer, "localizer", ignore=("init", "initial_pose", "init_perturbation")
+    )
+    loc_settings = LocalizerSettings(**{**loc_settings.__dict__, "seed": int(cfg.seed)})
+    localizer = PaperLocalizer(aerial.points, make_backend(cfg.backend, rec.map_info.resolution), loc_settings)
+    criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")
+    criteria.validate()
+    predicted = initial_pose(rec, cfg.localizer)
+
+    logger = None
+    if cfg.logging.rerun:
+        from lanebench.rerun_log import RunLogger
+
+        logger = RunLogger(
+            out_dir / "run.rrd",
+            map_cloud_world=aerial.points,
+            map_image_bgr=rec.map_image() if cfg.logging.map_image else None,
+            map_extent=rec.map_info.extent,
+            recording_name=rec.name,
+            jpeg_quality=int(cfg.logging.jpeg_quality),
+        )
+
+    rows: list[dict[str, Any]] = []
+    start = time.perf_counter()
+    bar = tqdm(range(n_frames), desc=f"localizing {rec.name}", unit="frame", disable=not cfg.logging.progress, leave=False)
+    for i in bar:
+        t0 = time.perf_counter()
+        image = rec.image(i)
+        feats = extractor.extract(image)
+        if i > 0:
+            step = relative(rec.odometry.pose(i - 1), rec.odometry.pose(i)) if rec.odometry is not None else None
+            predicted = localizer.predict(rows[-1]["_pose"], step)
+        est = localizer.step(i, feats.points, predicted)
+        times = {
+            "bev": feats.time_bev_s,
+            "extract": feats.time_extract_s,
+            "register": est.register_time_s,
+            "total": time.perf_counter() - t0,
+        }
+        row = _frame_row(est, float(rec.timestamps[i]), rec.map_info.resolution, times)
+        row["_pose"] = est.pose
+        rows.append(row)
+        if logger is not None:
+            _log_frame(logger, rec, i, image, feats, est, row)
+        if np.isfinite(row["nn_rmse_px"]):
+            bar.set_postfix(rmse_px=f"{row['nn_rmse_px']:.1f}", status=est.status)
+    wall = time.perf_counter() - start
+    if logger is not None:
+        logger.close()
+
+    table = pd.DataFrame([{k: v for k, v in r.items() if k != "_pose"} for r in rows])
+    est_poses = table[["x", "y", "yaw"]].to_numpy()
+    gt_poses = rec.groundtruth.poses[:n_frames] if rec.groundtruth is not None else None
+    if gt_poses is not None:
+        lw = rec.lane_width or cfg.extractor.lane_width
+        table = pd.concat([table, frame_errors(est_poses, gt_poses, lw, criteria)], axis=1)
+    summary = summarize(table, est_poses, gt_poses, wall)
+    summary.update(
+        {"recording": rec.name, "backend": str(cfg.backend.name), "scale": float(scale), "n_map_points": len(aerial.points)}
+    )
+
+    frames = np.arange(n_frames)
+    stamps = rec.timestamps[:n_frames]
+    write_tum(out_dir / "trajectory.tum", Trajectory.from_poses(frames, stamps, est_poses))
+    if gt_poses is not None:
+        write_tum(out_dir / "groundtruth.tum", Trajectory.from_poses(frames, stamps, gt_poses))
+    atomic_write_text(out_dir / "per_frame.csv", table.to_csv(index=False))
+    atomic_write_text(out_dir / "metrics.json", json.dumps(summary, indent=2))
+    return RunOutputs(out_dir, summary, table)
+
+
+def _log_frame(
+    logger: Any, rec: Recording, i: int, image: np.ndarray, feats: Any, est: FrameEstimate, row: dict[str, Any]
+) -> None:
+    from lanebench.geometry import transform_points
+    from lanebench.rerun_log import FrameLog
+
+    gt = rec.groundtruth.pose(i) if rec.groundtruth is not None else None
+    scalars = {k: float(v) for k, v in row.items() if k.startswith(("nn_rmse", "time_", "fitness")) and v == v}
+    flags = {"failed": est.status != "ok"}
+    if gt is not None:
+        d = relative(gt, est.pose)
+        scalars.update(
+            {
+                "position_error_m": float(np.hypot(d[0], d[1])),
+                "lateral_error_m": float(d[1]),
+                "heading_error_deg": float(np.degrees(d[2])),
+            }
+        )
+    logger.log_frame(
+        FrameLog(
+            frame=i,
+            timestamp=float(rec.timestamps[i]),
+            image_bgr=image,
+            bev_bgr=feats.bev,
+            lane_mask=feats.mask,
+            source_vehicle=feats.points,
+            aligned_world=transform_points(est.pose, feats.points) if len(feats.points) else feats.points,
+            roi_world=est.roi_points,
+            roi_polygon=est.roi_polygon,
+            initial_guesses=est.initial_guesses,
+            estimate=est.pose,
+            groundtruth=gt,
+            scalars=scalars,
+            flags=flags,
+        )
+    )
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """Human-readable summary lines printed after a run."""
+    keys = [
+        ("recording", "{}"),
+        ("backend", "{}"),
+        ("n_frames", "{}"),
+        ("frames_flagged", "{}"),
+        ("success_rate", "{:.1%}"),
+        ("ate_m", "{:.4f} m"),
+        ("rpe_trans_m", "{:.4f} m"),
+        ("lateral_error_m_median", "{:.4f} m"),
+        ("heading_error_deg_median", "{:.2f} deg"),
+        ("lane_flips", "{}"),
+        ("nn_rmse_px_median", "{:.2f} px"),
+        ("fps", "{:.1f}"),
+    ]
+    return "\n".join(f"  {k:26s} {fmt.format(summary[k])}" for k, fmt in keys if k in summary)

@@ -1,0 +1,54 @@
+"""Turn Hydra/OmegaConf nodes into the typed settings dataclasses, naming bad keys."""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Any, TypeVar
+
+from omegaconf import DictConfig, OmegaConf
+
+from lanebench.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def to_dataclass(cls: type[T], node: DictConfig | dict[str, Any] | None, prefix: str, *, ignore: tuple[str, ...] = ()) -> T:
+    """Build dataclass `cls` from a mapping; unknown keys and wrong types raise ConfigError."""
+    values: Any = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node or {})
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    kwargs: dict[str, Any] = {}
+    for key, value in values.items():
+        if key in ignore:
+            continue
+        if key not in names:
+            raise ConfigError(f"{prefix}.{key}", f"unknown key (known: {', '.join(sorted(names))})")
+        hint = hints[key]
+        if dataclasses.is_dataclass(hint):
+            kwargs[key] = to_dataclass(hint, value, f"{prefix}.{key}")  # type: ignore[arg-type]
+        else:
+            kwargs[key] = _coerce(hint, value, f"{prefix}.{key}")
+    return cls(**kwargs)
+
+
+def _coerce(hint: Any, value: Any, key: str) -> Any:
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f"must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(key, f"must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(key, f"must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(key, f"must be a string, got {value!r}")
+        return value
+    if isinstance(value, list):
+        return tuple(value)
+    return value

@@ -1,0 +1,33 @@
+"""User-facing errors: one line that names the file (or config key) and the problem."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class LanebenchError(Exception):
+    """An error caused by the user's input; the CLI prints it as one line and exits 2."""
+
+
+class RecordingError(LanebenchError):
+    """A recording folder violates the shared format (names the offending file)."""
+
+    def __init__(self, path: Path | str, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class ConfigError(LanebenchError):
+    """An impossible configuration value (names the config key)."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        self.key = key
+        self.problem = problem
+        super().__init__(f"config {key}: {problem}")
+
+
+def require(condition: bool, key: str, problem: str) -> None:
+    """Raise a ConfigError for `key` unless `condition` holds."""
+    if not condition:
+        raise ConfigError(key, problem)

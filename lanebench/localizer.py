@@ -1,0 +1,147 @@
+"""The paper's localizer: ROI crop, K initial poses, ICP from each, lowest NN RMSE, propagation.
+
+Faithful default: the next frame's predicted pose is this frame's result (no motion model);
+`motion="odometry"` composes the odometry increment onto it instead. A frame with too few
+lane or map points, or whose best ICP is not usable, keeps the prediction and is flagged.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lanebench.errors import require
+from lanebench.geometry import compose, transform_points
+from lanebench.registration import Registration, RegistrationResult
+
+
+@dataclass(frozen=True)
+class LocalizerSettings:
+    """Knobs of the paper's method (sizes in metres, angles in degrees)."""
+
+    roi_length: float = 4.0  # along the predicted heading
+    roi_width: float = 4.0  # across it
+    roi_forward_offset: float = 0.0  # ROI centre ahead of the vehicle origin
+    n_initial: int = 9
+    spread_xy: float = 0.10
+    spread_yaw_deg: float = 5.0
+    pattern: str = "lattice"  # 'lattice' (deterministic) or 'random' (seeded)
+    seed: int = 0
+    min_source_points: int = 30
+    min_roi_points: int = 50
+    max_nn_rmse: float = 0.25  # a best candidate worse than this is not trusted (metres)
+    motion: str = "none"  # 'none' (paper) or 'odometry'
+
+    def validate(self) -> None:
+        require(
+            self.roi_length > 0 and self.roi_width > 0,
+            "localizer.roi",
+            f"size must be > 0, got {self.roi_length} x {self.roi_width}",
+        )
+        require(self.n_initial >= 1, "localizer.n_initial", f"must be >= 1, got {self.n_initial}")
+        require(self.spread_xy >= 0 and self.spread_yaw_deg >= 0, "localizer.spread", "spreads must be >= 0")
+        require(
+            self.pattern in ("lattice", "random"), "localizer.pattern", f"must be 'lattice' or 'random', got {self.pattern!r}"
+        )
+        require(self.motion in ("none", "odometry"), "localizer.motion", f"must be 'none' or 'odometry', got {self.motion!r}")
+        require(self.min_source_points >= 3, "localizer.min_source_points", "must be >= 3")
+        require(self.max_nn_rmse > 0, "localizer.max_nn_rmse", "must be > 0")
+
+
+@dataclass
+class FrameEstimate:
+    """What the localizer decided for one frame, with the evidence it used."""
+
+    frame: int
+    pose: np.ndarray
+    predicted: np.ndarray
+    status: str  # 'ok', 'few_source_points', 'few_map_points', 'bad_fit'
+    best: RegistrationResult | None
+    candidates: list[RegistrationResult]
+    initial_guesses: np.ndarray
+    roi_points: np.ndarray
+    roi_polygon: np.ndarray
+    n_source: int
+    register_time_s: float
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def initial_offsets(n: int, spread_xy: float, spread_yaw: float, pattern: str, seed: int) -> np.ndarray:
+    """Kx3 offsets (forward, left, yaw) around a prediction; the first is always zero."""
+    if pattern == "random":
+        rng = np.random.default_rng(seed)
+        off = rng.uniform(-1.0, 1.0, (n, 3))
+        off[0] = 0.0
+    else:
+        levels = 1
+        while levels**3 < n:
+            levels += 2
+        axis = np.linspace(-1.0, 1.0, levels) if levels > 1 else np.zeros(1)
+        grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+        order = np.lexsort((grid[:, 0], grid[:, 1], grid[:, 2], np.round(np.linalg.norm(grid, axis=1), 9)))
+        off = grid[order[:n]]
+    return off * np.array([spread_xy, spread_xy, spread_yaw])
+
+
+@dataclass
+class PaperLocalizer:
+    """Frame-by-frame localization against a fixed map cloud with one registration backend."""
+
+    map_cloud: np.ndarray
+    backend: Registration
+    settings: LocalizerSettings = field(default_factory=LocalizerSettings)
+
+    def __post_init__(self) -> None:
+        self.settings.validate()
+        s = self.settings
+        self._offsets = initial_offsets(s.n_initial, s.spread_xy, np.radians(s.spread_yaw_deg), s.pattern, s.seed)
+
+    def initial_guesses(self, predicted: np.ndarray) -> np.ndarray:
+        """The K world poses ICP starts from, laid out in the predicted pose's own frame."""
+        return np.array([compose(predicted, o) for o in self._offsets])
+
+    def roi(self, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Map points inside the heading-oriented ROI rectangle, and its 4 world corners."""
+        s = self.settings
+        centre = compose(predicted, np.array([s.roi_forward_offset, 0.0, 0.0]))
+        c, sn = np.cos(centre[2]), np.sin(centre[2])
+        local = (self.map_cloud - centre[:2]) @ np.array([[c, -sn], [sn, c]])  # world -> ROI axes
+        inside = (np.abs(local[:, 0]) <= s.roi_length / 2) & (np.abs(local[:, 1]) <= s.roi_width / 2)
+        hl, hw = s.roi_length / 2, s.roi_width / 2
+        corners = transform_points(centre, np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]]))
+        return self.map_cloud[inside], corners
+
+    def predict(self, previous: np.ndarray, odometry_step: np.ndarray | None) -> np.ndarray:
+        """Next frame's prediction: the previous result, plus the odometry step if enabled."""
+        if self.settings.motion == "odometry" and odometry_step is not None:
+            return compose(previous, odometry_step)
+        return np.asarray(previous, dtype=np.float64).copy()
+
+    def step(self, frame: int, source: np.ndarray, predicted: np.ndarray) -> FrameEstimate:
+        """Localize one frame's Nx2 vehicle-frame lane cloud from the predicted pose."""
+        s = self.settings
+        guesses = self.initial_guesses(predicted)
+        roi_points, polygon = self.roi(predicted)
+
+        def keep(status: str, candidates: list[RegistrationResult], best: RegistrationResult | None, dt: float) -> FrameEstimate:
+            return FrameEstimate(
+                frame, predicted.copy(), predicted, status, best, candidates, guesses, roi_points, polygon, len(source), dt
+            )
+
+        if len(source) < s.min_source_points:
+            return keep("few_source_points", [], None, 0.0)
+        if len(roi_points) < s.min_roi_points:
+            return keep("few_map_points", [], None, 0.0)
+        t0 = time.perf_counter()
+        self.backend.set_target(roi_points)
+        candidates = self.backend.register(source, guesses)
+        dt = time.perf_counter() - t0
+        best = min(candidates, key=lambda r: r.nn_rmse)
+        if not np.isfinite(best.nn_rmse) or not np.all(np.isfinite(best.pose)) or best.nn_rmse > s.max_nn_rmse:
+            return keep("bad_fit", candidates, best, dt)
+        return FrameEstimate(frame, best.pose, predicted, "ok", best, candidates, guesses, roi_points, polygon, len(source), dt)

@@ -1,0 +1,124 @@
+"""Errors against ground truth, per frame and per run (the numbers the paper could not report).
+
+Per-frame errors are expressed in the ground-truth vehicle frame (lateral = left, longitudinal
+= forward). ATE is the RMSE of position error without alignment (the map frame is known), as
+`evo_ape --align` off computes it; RPE uses consecutive frames as `evo_rpe --delta 1` does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from lanebench.errors import require
+from lanebench.geometry import wrap_angle
+
+
+@dataclass(frozen=True)
+class SuccessCriteria:
+    """A frame succeeds when both its position and heading errors are under these bounds."""
+
+    position_m: float = 0.10
+    heading_deg: float = 5.0
+    flip_tolerance: float = 0.5  # lateral error within (1 ± this) lane widths counts as a lane flip
+
+    def validate(self) -> None:
+        require(self.position_m > 0, "metrics.success.position_m", "must be > 0")
+        require(self.heading_deg > 0, "metrics.success.heading_deg", "must be > 0")
+        require(0 < self.flip_tolerance < 1, "metrics.success.flip_tolerance", "must be in (0, 1)")
+
+
+def frame_errors(est: np.ndarray, gt: np.ndarray, lane_width: float | None, criteria: SuccessCriteria) -> pd.DataFrame:
+    """Per-frame error table of Nx3 estimated poses against Nx3 true poses."""
+    d = est[:, :2] - gt[:, :2]
+    c, s = np.cos(gt[:, 2]), np.sin(gt[:, 2])
+    longitudinal = c * d[:, 0] + s * d[:, 1]
+    lateral = -s * d[:, 0] + c * d[:, 1]
+    heading = np.degrees(wrap_angle(est[:, 2] - gt[:, 2]))
+    position = np.hypot(d[:, 0], d[:, 1])
+    df = pd.DataFrame(
+        {
+            "position_error_m": position,
+            "lateral_error_m": lateral,
+            "longitudinal_error_m": longitudinal,
+            "heading_error_deg": heading,
+        }
+    )
+    df["success"] = (position < criteria.position_m) & (np.abs(heading) < criteria.heading_deg)
+    if lane_width:
+        df["lane_flip"] = np.abs(np.abs(lateral) - lane_width) < criteria.flip_tolerance * lane_width
+    else:
+        df["lane_flip"] = False
+    return df
+
+
+def _se2(p: np.ndarray) -> np.ndarray:
+    c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+    m = np.zeros((len(p), 3, 3))
+    m[:, 0, 0], m[:, 0, 1], m[:, 1, 0], m[:, 1, 1] = c, -s, s, c
+    m[:, 0, 2], m[:, 1, 2], m[:, 2, 2] = p[:, 0], p[:, 1], 1.0
+    return m
+
+
+def ate(est: np.ndarray, gt: np.ndarray) -> float:
+    """Absolute trajectory error: RMSE of position error, no alignment (metres)."""
+    return float(np.sqrt(np.mean(np.sum((est[:, :2] - gt[:, :2]) ** 2, axis=1))))
+
+
+def rpe(est: np.ndarray, gt: np.ndarray, delta: int = 1) -> tuple[float, float]:
+    """Relative pose error over `delta` frames: (translation RMSE m, rotation RMSE deg)."""
+    if len(est) <= delta:
+        return float("nan"), float("nan")
+    p, q = _se2(est), _se2(gt)
+    rel_p = np.linalg.inv(p[:-delta]) @ p[delta:]
+    rel_q = np.linalg.inv(q[:-delta]) @ q[delta:]
+    e = np.linalg.inv(rel_q) @ rel_p
+    trans = np.hypot(e[:, 0, 2], e[:, 1, 2])
+    rot = np.degrees(np.arctan2(e[:, 1, 0], e[:, 0, 0]))
+    return float(np.sqrt(np.mean(trans**2))), float(np.sqrt(np.mean(rot**2)))
+
+
+def _p95(x: pd.Series) -> float:
+    return float(np.percentile(np.abs(x), 95)) if len(x) else float("nan")
+
+
+def summarize(table: pd.DataFrame, est: np.ndarray, gt: np.ndarray | None, wall_time_s: float) -> dict[str, float | int]:
+    """Run summary (metrics.json) from the per-frame table; ground-truth entries only when known."""
+    n = len(table)
+    out: dict[str, float | int] = {
+        "n_frames": n,
+        "frames_ok": int((table["status"] == "ok").sum()),
+        "frames_flagged": int((table["status"] != "ok").sum()),
+        "nn_rmse_m_mean": float(table["nn_rmse_m"].mean()),
+        "nn_rmse_m_median": float(table["nn_rmse_m"].median()),
+        "nn_rmse_px_mean": float(table["nn_rmse_px"].mean()),
+        "nn_rmse_px_median": float(table["nn_rmse_px"].median()),
+        "nn_rmse_px_p95": float(table["nn_rmse_px"].quantile(0.95)),
+        "fps": float(n / wall_time_s) if wall_time_s > 0 else float("nan"),
+        "wall_time_s": float(wall_time_s),
+    }
+    for col in [c for c in table.columns if c.startswith("time_") and c.endswith("_ms")]:
+        out[f"{col[:-3]}_ms_mean"] = float(table[col].mean())
+    if gt is not None:
+        trans, rot = rpe(est, gt)
+        out.update(
+            {
+                "ate_m": ate(est, gt),
+                "rpe_trans_m": trans,
+                "rpe_rot_deg": rot,
+                "success_rate": float(table["success"].mean()),
+                "lane_flips": int(table["lane_flip"].sum()),
+                "lane_flip_rate": float(table["lane_flip"].mean()),
+                "position_error_m_median": float(table["position_error_m"].median()),
+                "position_error_m_p95": _p95(table["position_error_m"]),
+                "lateral_error_m_median": float(table["lateral_error_m"].abs().median()),
+                "lateral_error_m_p95": _p95(table["lateral_error_m"]),
+                "longitudinal_error_m_median": float(table["longitudinal_error_m"].abs().median()),
+                "heading_error_deg_median": float(table["heading_error_deg"].abs().median()),
+                "heading_error_deg_p95": _p95(table["heading_error_deg"]),
+                "first_failure_frame": int(np.argmin(table["success"].to_numpy())) if not table["success"].all() else -1,
+            }
+        )
+    return out

@@ -1,0 +1,399 @@
+"""Read, validate and write the recording-folder format of ../shared/spec/dataset-format.md.
+
+Loading checks every file up front (names the file and the problem on failure) but reads
+frame images lazily, one at a time, so a long recording never sits in memory.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+from lanebench.camera import Camera, Intrinsics, Mount
+from lanebench.errors import RecordingError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+@dataclass(frozen=True)
+class MapInfo:
+    """Aerial map metadata in ROS map_server convention (origin = lower-left corner)."""
+
+    image: Path
+    resolution: float
+    origin: tuple[float, float]
+    height: int
+    width: int
+
+    def pixel_to_world(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Integer pixel (col, row) centres to Nx2 world metres."""
+        x = self.origin[0] + (np.asarray(u, dtype=np.float64) + 0.5) * self.resolution
+        y = self.origin[1] + (self.height - np.asarray(v, dtype=np.float64) - 0.5) * self.resolution
+        return np.column_stack([x, y])
+
+    def world_to_pixel(self, pts: np.ndarray) -> np.ndarray:
+        """Nx2 world metres to continuous pixel (u, v) with centres at integer + 0.5 - 0.5."""
+        u = (pts[:, 0] - self.origin[0]) / self.resolution - 0.5
+        v = self.height - (pts[:, 1] - self.origin[1]) / self.resolution - 0.5
+        return np.column_stack([u, v])
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the map in world metres."""
+        return (
+            self.origin[0],
+            self.origin[0] + self.width * self.resolution,
+            self.origin[1],
+            self.origin[1] + self.height * self.resolution,
+        )
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Poses per frame: frame index, timestamp (s), x, y (m), yaw (rad)."""
+
+    frame: np.ndarray
+    timestamp: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def pose(self, i: int) -> np.ndarray:
+        return np.array([self.x[i], self.y[i], self.yaw[i]])
+
+    @property
+    def poses(self) -> np.ndarray:
+        return np.column_stack([self.x, self.y, self.yaw])
+
+    @classmethod
+    def from_poses(cls, frame: np.ndarray, timestamp: np.ndarray, poses: np.ndarray) -> Trajectory:
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        return cls(np.asarray(frame, dtype=int), np.asarray(timestamp, dtype=np.float64), poses[:, 0], poses[:, 1], poses[:, 2])
+
+
+@dataclass
+class Recording:
+    """A validated recording folder; frame images are read on demand by `image(i)`."""
+
+    root: Path
+    name: str
+    map_info: MapInfo
+    camera: Camera
+    frame_paths: list[Path]
+    timestamps: np.ndarray
+    groundtruth: Trajectory | None = None
+    odometry: Trajectory | None = None
+    initial_pose: np.ndarray | None = None
+    lane_width: float | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.frame_paths)
+
+    def image(self, i: int) -> np.ndarray:
+        """BGR image of frame i, read from disk now."""
+        return read_image(self.frame_paths[i])
+
+    def images(self) -> Iterator[np.ndarray]:
+        for i in range(len(self)):
+            yield self.image(i)
+
+    def map_image(self) -> np.ndarray:
+        return read_image(self.map_info.image)
+
+
+def read_image(path: Path) -> np.ndarray:
+    """Read an image as 3-channel BGR; a missing or unreadable file raises RecordingError."""
+    if not path.is_file():
+        raise RecordingError(path, "image file is missing")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise RecordingError(path, "cannot decode image (corrupt or not an image)")
+    return img
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise RecordingError(path, "file is missing")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise RecordingError(path, f"malformed YAML{where}") from None
+    if not isinstance(data, dict):
+        raise RecordingError(path, "expected a YAML mapping at top level")
+    return data
+
+
+def _number(path: Path, data: dict[str, Any], key: str, *, positive: bool = False, default: float | None = None) -> float:
+    if key not in data:
+        if default is not None:
+            return default
+        raise RecordingError(path, f"missing key '{key}'")
+    value = data[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise RecordingError(path, f"'{key}' must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise RecordingError(path, f"'{key}' must be > 0, got {value}")
+    return float(value)
+
+
+def _pose3(path: Path, value: Any, key: str) -> np.ndarray:
+    if not isinstance(value, list | tuple) or len(value) != 3 or not all(isinstance(v, int | float) for v in value):
+        raise RecordingError(path, f"'{key}' must be a list of three numbers [x, y, yaw]")
+    return np.array(value, dtype=np.float64)
+
+
+def load_map_info(path: Path) -> MapInfo:
+    data = _read_yaml(path)
+    res = _number(path, data, "resolution", positive=True)
+    if "origin" not in data:
+        raise RecordingError(path, "missing key 'origin'")
+    origin = _pose3(path, data["origin"], "origin")
+    if abs(origin[2]) > 1e-9:
+        raise RecordingError(path, f"origin yaw must be 0, got {origin[2]}")
+    if "image" not in data or not isinstance(data["image"], str):
+        raise RecordingError(path, "missing key 'image' (file name of the aerial map)")
+    image = path.parent / data["image"]
+    if not image.is_file():
+        raise RecordingError(image, "map image is missing")
+    header = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
+    if header is None:
+        raise RecordingError(image, "cannot decode map image")
+    return MapInfo(image, res, (float(origin[0]), float(origin[1])), int(header.shape[0]), int(header.shape[1]))
+
+
+def load_camera(path: Path) -> Camera:
+    data = _read_yaml(path)
+    width = _number(path, data, "width", positive=True)
+    height = _number(path, data, "height", positive=True)
+    if width != int(width) or height != int(height):
+        raise RecordingError(path, "'width' and 'height' must be whole pixel counts")
+    dist = data.get("distortion", [0, 0, 0, 0, 0]) or [0, 0, 0, 0, 0]
+    if not isinstance(dist, list) or not all(isinstance(d, int | float) for d in dist) or len(dist) not in (4, 5, 8):
+        raise RecordingError(path, "'distortion' must be a list of 4, 5 or 8 numbers (OpenCV order)")
+    intr = Intrinsics(
+        int(width),
+        int(height),
+        _number(path, data, "fx", positive=True),
+        _number(path, data, "fy", positive=True),
+        _number(path, data, "cx"),
+        _number(path, data, "cy"),
+        tuple(float(d) for d in dist),
+    )
+    mount_data = data.get("mount")
+    if not isinstance(mount_data, dict):
+        raise RecordingError(path, "missing 'mount' mapping (x, y, z, pitch_deg, yaw_deg, roll_deg)")
+    mount = Mount(
+        x=_number(path, mount_data, "x", default=0.0),
+        y=_number(path, mount_data, "y", default=0.0),
+        z=_number(path, mount_data, "z", positive=True),
+        pitch_deg=_number(path, mount_data, "pitch_deg", default=0.0),
+        yaw_deg=_number(path, mount_data, "yaw_deg", default=0.0),
+        roll_deg=_number(path, mount_data, "roll_deg", default=0.0),
+    )
+    if not -89.0 < mount.pitch_deg < 89.0:
+        raise RecordingError(path, f"mount pitch_deg must be within (-89, 89), got {mount.pitch_deg}")
+    return Camera(intr, mount)
+
+
+def _read_csv(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise RecordingError(path, "file is missing")
+    with path.open(newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header is None:
+            raise RecordingError(path, "empty CSV (a header row is required)")
+        header = [h.strip() for h in header]
+        missing = [c for c in columns if c not in header]
+        if missing:
+            raise RecordingError(path, f"missing column(s) {', '.join(missing)} in header {header}")
+        idx = [header.index(c) for c in columns]
+        rows: list[list[float]] = []
+        for lineno, row in enumerate(reader, start=2):
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) < len(header):
+                raise RecordingError(path, f"line {lineno}: expected {len(header)} fields, got {len(row)}")
+            try:
+                values = [float(row[i]) for i in idx]
+            except ValueError:
+                raise RecordingError(path, f"line {lineno}: non-numeric value in {row}") from None
+            if not all(math.isfinite(v) for v in values):
+                raise RecordingError(path, f"line {lineno}: non-finite value in {row}")
+            rows.append(values)
+    arr = np.array(rows, dtype=np.float64).reshape(-1, len(columns))
+    return {c: arr[:, k] for k, c in enumerate(columns)}
+
+
+def _load_trajectory(path: Path, n_frames: int) -> Trajectory:
+    cols = _read_csv(path, ("frame", "timestamp", "x", "y", "yaw"))
+    frame = cols["frame"]
+    if len(frame) != n_frames:
+        raise RecordingError(path, f"has {len(frame)} rows but the recording has {n_frames} frames")
+    if not np.array_equal(frame, np.arange(n_frames)):
+        raise RecordingError(path, "'frame' must list 0, 1, 2, ... in order")
+    return Trajectory(frame.astype(int), cols["timestamp"], cols["x"], cols["y"], cols["yaw"])
+
+
+def load_recording(root: Path | str) -> Recording:
+    """Load and validate a recording folder; raises RecordingError naming the bad file."""
+    root = Path(root)
+    if not root.is_dir():
+        raise RecordingError(root, "recording folder does not exist")
+    index_path = root / "dataset.yaml"
+    index = _read_yaml(index_path)
+    for key in ("map", "camera", "frames", "frame_index"):
+        if not isinstance(index.get(key), str):
+            raise RecordingError(index_path, f"missing key '{key}' (a relative path)")
+    map_info = load_map_info(root / index["map"])
+    camera = load_camera(root / index["camera"])
+    frames_dir = root / index["frames"]
+    if not frames_dir.is_dir():
+        raise RecordingError(frames_dir, "frames folder is missing")
+    frame_paths = sorted(p for p in frames_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not frame_paths:
+        raise RecordingError(frames_dir, "no .png or .jpg images in the frames folder")
+    index_csv = root / index["frame_index"]
+    cols = _read_csv(index_csv, ("frame", "timestamp"))
+    if len(cols["frame"]) != len(frame_paths):
+        raise RecordingError(index_csv, f"lists {len(cols['frame'])} frames but {frames_dir} holds {len(frame_paths)} images")
+    if not np.array_equal(cols["frame"], np.arange(len(frame_paths))):
+        raise RecordingError(index_csv, "'frame' must list 0, 1, 2, ... in order")
+    if np.any(np.diff(cols["timestamp"]) < 0):
+        raise RecordingError(index_csv, "timestamps must not decrease")
+    first = read_image(frame_paths[0])
+    if first.shape[:2] != (camera.intrinsics.height, camera.intrinsics.width):
+        raise RecordingError(
+            frame_paths[0],
+            f"image is {first.shape[1]}x{first.shape[0]} but camera.yaml says "
+            f"{camera.intrinsics.width}x{camera.intrinsics.height}",
+        )
+    gt = _load_trajectory(root / index["groundtruth"], len(frame_paths)) if index.get("groundtruth") else None
+    odom = _load_trajectory(root / index["odometry"], len(frame_paths)) if index.get("odometry") else None
+    initial = _pose3(index_path, index["initial_pose"], "initial_pose") if index.get("initial_pose") is not None else None
+    lane_width = _number(index_path, index, "lane_width", positive=True) if index.get("lane_width") is not None else None
+    known = {"name", "map", "camera", "frames", "frame_index", "groundtruth", "odometry", "initial_pose", "lane_width"}
+    return Recording(
+        root=root,
+        name=str(index.get("name", root.name)),
+        map_info=map_info,
+        camera=camera,
+        frame_paths=frame_paths,
+        timestamps=cols["timestamp"],
+        groundtruth=gt,
+        odometry=odom,
+        initial_pose=initial,
+        lane_width=lane_width,
+        extra={k: v for k, v in index.items() if k not in known},
+    )
+
+
+# ---------------------------------------------------------------- writing
+
+
+def write_trajectory_csv(path: Path, traj: Trajectory) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "timestamp", "x", "y", "yaw"])
+        for f, t, x, y, a in zip(traj.frame, traj.timestamp, traj.x, traj.y, traj.yaw, strict=True):
+            w.writerow([int(f), f"{t:.6f}", f"{x:.6f}", f"{y:.6f}", f"{a:.6f}"])
+
+
+def write_camera_yaml(path: Path, camera: Camera) -> None:
+    k, m = camera.intrinsics, camera.mount
+    data = {
+        "width": k.width,
+        "height": k.height,
+        "fx": k.fx,
+        "fy": k.fy,
+        "cx": k.cx,
+        "cy": k.cy,
+        "distortion": list(k.distortion),
+        "mount": {"x": m.x, "y": m.y, "z": m.z, "pitch_deg": m.pitch_deg, "yaw_deg": m.yaw_deg, "roll_deg": m.roll_deg},
+    }
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+
+
+def write_recording(
+    root: Path,
+    *,
+    name: str,
+    map_image: np.ndarray,
+    resolution: float,
+    origin: tuple[float, float],
+    camera: Camera,
+    frames: Iterator[np.ndarray] | list[np.ndarray],
+    timestamps: np.ndarray,
+    groundtruth: Trajectory | None = None,
+    odometry: Trajectory | None = None,
+    initial_pose: np.ndarray | None = None,
+    lane_width: float | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write a recording folder in the shared format; frames may be a generator (streamed)."""
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "frames").mkdir(exist_ok=True)
+    cv2.imwrite(str(root / "map.png"), map_image)
+    (root / "map.yaml").write_text(
+        yaml.safe_dump({"image": "map.png", "resolution": float(resolution), "origin": [float(origin[0]), float(origin[1]), 0.0]})
+    )
+    write_camera_yaml(root / "camera.yaml", camera)
+    n = 0
+    for i, img in enumerate(frames):
+        cv2.imwrite(str(root / "frames" / f"{i:06d}.png"), img)
+        n += 1
+    if n != len(timestamps):
+        raise ValueError(f"wrote {n} frames but got {len(timestamps)} timestamps")
+    with (root / "frames.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "timestamp"])
+        for i, t in enumerate(timestamps):
+            w.writerow([i, f"{t:.6f}"])
+    index: dict[str, Any] = {
+        "name": name,
+        "map": "map.yaml",
+        "camera": "camera.yaml",
+        "frames": "frames",
+        "frame_index": "frames.csv",
+    }
+    if groundtruth is not None:
+        write_trajectory_csv(root / "groundtruth.csv", groundtruth)
+        index["groundtruth"] = "groundtruth.csv"
+    if odometry is not None:
+        write_trajectory_csv(root / "odometry.csv", odometry)
+        index["odometry"] = "odometry.csv"
+    if initial_pose is not None:
+        index["initial_pose"] = [float(v) for v in initial_pose]
+    if lane_width is not None:
+        index["lane_width"] = float(lane_width)
+    index.update(extra or {})
+    (root / "dataset.yaml").write_text(yaml.safe_dump(index, sort_keys=False))
+    return root
+
+
+def yaw_to_quaternion(yaw: np.ndarray) -> np.ndarray:
+    """Nx4 (qx, qy, qz, qw) of rotations about z."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    return np.column_stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)])
+
+
+def write_tum(path: Path, traj: Trajectory) -> None:
+    """TUM trajectory file: `timestamp tx ty tz qx qy qz qw`, z = 0 (evo_ape / evo_rpe read it)."""
+    q = yaw_to_quaternion(traj.yaw)
+    with path.open("w") as fh:
+        for t, x, y, qq in zip(traj.timestamp, traj.x, traj.y, q, strict=True):
+            fh.write(f"{t:.6f} {x:.9f} {y:.9f} 0.0 {qq[0]:.9f} {qq[1]:.9f} {qq[2]:.9f} {qq[3]:.9f}\n")
