@@ -12,15 +12,8 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
+from lanebench.config import config_dir
 from lanebench.errors import LanebenchError
-
-
-def config_dir() -> str:
-    """The shipped configs (wheel install) or the repository's top-level conf/ (source, editable)."""
-    packaged = Path(__file__).resolve().parent / "conf"
-    if (packaged / "config.yaml").is_file():
-        return str(packaged)
-    return str(Path(__file__).resolve().parent.parent / "conf")
 
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="config")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import typing
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 from omegaconf import DictConfig, OmegaConf
@@ -11,6 +13,23 @@ from omegaconf import DictConfig, OmegaConf
 from lanebench.errors import ConfigError
 
 T = TypeVar("T")
+
+
+def config_dir() -> str:
+    """The shipped configs (wheel install) or the repository's top-level conf/ (source, editable)."""
+    packaged = Path(__file__).resolve().parent / "conf"
+    if (packaged / "config.yaml").is_file():
+        return str(packaged)
+    return str(Path(__file__).resolve().parent.parent / "conf")
+
+
+def compose(overrides: Sequence[str] = ()) -> DictConfig:
+    """The composed run config for these overrides, without starting a Hydra app (experiments)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        return hydra_compose(config_name="config", overrides=list(overrides))
 
 
 def to_dataclass(cls: type[T], node: DictConfig | dict[str, Any] | None, prefix: str, *, ignore: tuple[str, ...] = ()) -> T:

@@ -1,6 +1,6 @@
 # lanebench's own batched 2-D point-to-point ICP.
 name: custom
-max_iterations: 30
+max_iterations: 50
 max_correspondence_distance: 0.10  # metres
 translation_tolerance: 1.0e-4
 rotation_tolerance: 1.0e-4

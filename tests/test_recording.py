@@ -1,0 +1,99 @@
+"""The shared recording format: loading, lazy frames, TUM export, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lanebench.errors import RecordingError
+from lanebench.recording import Trajectory, load_recording, write_tum
+
+
+def copy(src: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "rec"
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_loads_handmade_recording(handmade_recording: Path) -> None:
+    rec = load_recording(handmade_recording)
+    assert len(rec) == 12 and rec.name == "handmade"
+    assert rec.map_info.resolution == pytest.approx(0.005)
+    assert rec.map_info.extent == pytest.approx((-1.0, 5.0, -1.5, 1.5))
+    assert rec.groundtruth is not None and len(rec.groundtruth) == 12
+    assert rec.image(3).shape == (240, 320, 3)
+    assert rec.lane_width == pytest.approx(0.30)
+    # ROS map_server convention: pixel (0, H-1) is the lower-left corner cell
+    np.testing.assert_allclose(rec.map_info.pixel_to_world(np.array([0]), np.array([599]))[0], [-0.9975, -1.4975])
+
+
+def test_map_pixel_world_round_trip(handmade_recording: Path) -> None:
+    info = load_recording(handmade_recording).map_info
+    pts = np.array([[0.3, -0.2], [4.1, 1.2]])
+    uv = info.world_to_pixel(pts)
+    np.testing.assert_allclose(info.pixel_to_world(uv[:, 0], uv[:, 1]), pts, atol=1e-12)
+
+
+def test_tum_export(tmp_path: Path) -> None:
+    traj = Trajectory.from_poses(np.arange(2), np.array([0.0, 0.1]), np.array([[1.0, 2.0, 0.0], [1.5, 2.5, np.pi / 2]]))
+    write_tum(tmp_path / "t.tum", traj)
+    rows = [list(map(float, line.split())) for line in (tmp_path / "t.tum").read_text().splitlines()]
+    assert len(rows) == 2 and len(rows[0]) == 8
+    np.testing.assert_allclose(rows[1], [0.1, 1.5, 2.5, 0.0, 0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-9)
+
+
+BAD_CASES = [
+    ("missing map image", lambda r: (r / "map.png").unlink(), "map.png", "missing"),
+    ("missing frame image", lambda r: sorted((r / "frames").iterdir())[0].unlink(), "frames.csv", "lists 12 frames"),
+    (
+        "corrupt frame image",
+        lambda r: sorted((r / "frames").iterdir())[0].write_bytes(b"not an image"),
+        "000000.jpg",
+        "cannot decode",
+    ),
+    ("malformed yaml", lambda r: (r / "camera.yaml").write_text("fx: [1, 2\nfy: 3"), "camera.yaml", "malformed YAML"),
+    (
+        "zero resolution",
+        lambda r: (r / "map.yaml").write_text("image: map.png\nresolution: 0\norigin: [0, 0, 0]\n"),
+        "map.yaml",
+        "> 0",
+    ),
+    ("negative fx", lambda r: _edit(r / "camera.yaml", "fx: 200.0", "fx: -5"), "camera.yaml", "'fx' must be > 0"),
+    ("map yaw", lambda r: _edit(r / "map.yaml", "0.0]", "0.3]"), "map.yaml", "yaw must be 0"),
+    ("malformed csv", lambda r: _edit(r / "groundtruth.csv", "3,0.300", "3,abc"), "groundtruth.csv", "non-numeric"),
+    ("gt row missing", lambda r: _drop_last_line(r / "groundtruth.csv"), "groundtruth.csv", "has 11 rows"),
+    ("missing column", lambda r: _edit(r / "frames.csv", "frame,timestamp", "frame,time"), "frames.csv", "missing column"),
+    ("missing index key", lambda r: _edit(r / "dataset.yaml", "camera: camera.yaml", ""), "dataset.yaml", "'camera'"),
+    ("image size mismatch", lambda r: _edit(r / "camera.yaml", "width: 320", "width: 640"), "000000.jpg", "camera.yaml says"),
+]
+
+
+def _edit(path: Path, old: str, new: str) -> None:
+    text = path.read_text()
+    assert old in text, f"{old!r} not in {path}"
+    path.write_text(text.replace(old, new, 1))
+
+
+def _drop_last_line(path: Path) -> None:
+    path.write_text("\n".join(path.read_text().splitlines()[:-1]) + "\n")
+
+
+@pytest.mark.parametrize(("label", "breaker", "names", "says"), BAD_CASES, ids=[c[0] for c in BAD_CASES])
+def test_bad_recordings_give_one_clear_error(
+    handmade_recording: Path, tmp_path: Path, label: str, breaker, names: str, says: str
+) -> None:
+    rec = copy(handmade_recording, tmp_path)
+    breaker(rec)
+    with pytest.raises(RecordingError) as info:
+        load_recording(rec)
+    message = str(info.value)
+    assert "\n" not in message
+    assert names in message and says in message, message
+
+
+def test_missing_folder(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="does not exist"):
+        load_recording(tmp_path / "nope")
