@@ -151,6 +151,7 @@ def run(cfg: DictConfig, out_dir: Path) -> RunOutputs:
             map_extent=rec.map_info.extent,
             recording_name=rec.name,
             jpeg_quality=int(cfg.logging.jpeg_quality),
+            bev_spec=bev.spec,
         )
 
     rows: list[dict[str, Any]] = []

@@ -127,17 +127,23 @@ def _strip(points: Sequence[tuple[float, float]], color: tuple[int, int, int]) -
 
 
 def _xy(a: np.ndarray | None) -> np.ndarray:
-    """Any array-like of 2-D points as an (N, 2) float32 array (empty if None)."""
-    if a is None:
-        return np.zeros((0, 2), dtype=np.float32)
-    return np.asarray(a, dtype=np.float32).reshape(-1, 2)
+    """Nx2 (or Nx3, z dropped) points as an (N, 2) float32 array; None or empty gives (0, 2)."""
+    p = np.zeros((0, 2), dtype=np.float32) if a is None else np.asarray(a, dtype=np.float32)
+    if p.size == 0:
+        return p.reshape(0, 2)
+    if p.ndim != 2 or p.shape[1] not in (2, 3):
+        raise ValueError(f"expected Nx2 or Nx3 points, got shape {p.shape}")
+    return np.ascontiguousarray(p[:, :2])
 
 
 def _poses(a: np.ndarray | None) -> np.ndarray:
-    """Any array-like of poses as a (K, 3) float64 array of finite rows."""
-    if a is None:
-        return np.zeros((0, 3))
-    p = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+    """A (3,) pose or Kx3 poses (x, y, yaw) as a (K, 3) float64 array of its finite rows."""
+    p = np.zeros((0, 3)) if a is None else np.asarray(a, dtype=np.float64)
+    if p.size == 0:
+        return p.reshape(0, 3)
+    p = np.atleast_2d(p)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"expected a (3,) pose or Kx3 poses (x, y, yaw), got shape {p.shape}")
     return p[np.all(np.isfinite(p), axis=1)]
 
 
@@ -179,27 +185,21 @@ class RunLogger:
         self,
         path: Path,
         *,
-        map_cloud_world: np.ndarray,
-        map_image_bgr: np.ndarray | None,
-        map_extent: tuple[float, float, float, float],
+        map_cloud_world: np.ndarray,  # Nx2 (or Nx3, z dropped) map lane points, world metres
+        map_image_bgr: np.ndarray | None,  # aerial image shown under the map cloud, or None
+        map_extent: tuple[float, float, float, float],  # (x_min, x_max, y_min, y_max) of the image edges
         application_id: str = "lanebench",
         recording_name: str = "",
-        jpeg_quality: int = 80,
-        max_map_points: int = 200_000,
-        max_roi_points: int = 5_000,
-        bev_spec: BevSpec | None = None,
-        arrow_length: float | None = None,
-        trajectory_block: int = 100,
-        metric_groups: Mapping[str, Sequence[str]] | None = None,
+        jpeg_quality: int = 80,  # camera and BEV images (the aerial image uses at least 85)
+        max_map_points: int = 200_000,  # static map cloud cap (random subset); 0 = no cap
+        max_roi_points: int = 5_000,  # per-frame ROI cloud cap, the biggest per-frame item; 0 = no cap
+        bev_spec: BevSpec | None = None,  # if given, vehicle/source is drawn on the BEV image
+        arrow_length: float | None = None,  # pose arrows in metres; default 3 % of the map diagonal
+        trajectory_block: int = 100,  # poses per trajectory history re-log
+        metric_groups: Mapping[str, Sequence[str]] | None = None,  # time-series tab -> metric names
         map_image_opacity: float = 0.6,
     ) -> None:
-        """Open the file, send the default blueprint and log the static map.
-
-        ``map_extent`` is (x_min, x_max, y_min, y_max) of the aerial image's outer edges in world
-        metres. ``bev_spec`` (optional) places ``vehicle/source`` on the BEV image; without it the
-        source points get their own view. ``arrow_length`` (metres) defaults to 3 % of the map
-        diagonal. ``metric_groups`` maps a time-series tab name to metric names (``x/**`` = subtree).
-        """
+        """Open the file, send the default blueprint and log the static map."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.jpeg_quality = int(jpeg_quality)
