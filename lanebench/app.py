@@ -102,6 +102,7 @@ def _frame_row(est: FrameEstimate, timestamp: float, map_res: float, times: dict
         "iterations": best.iterations if best else 0,
         "converged": best.converged if best else False,
         "n_source": est.n_source,
+        "n_skipped": est.n_skipped,
         "n_roi": len(est.roi_points),
         **{f"time_{k}_ms": v * 1e3 for k, v in times.items()},
     }
@@ -135,7 +136,7 @@ def run(cfg: DictConfig, out_dir: Path) -> RunOutputs:
         LocalizerSettings, cfg.localizer, "localizer", ignore=("init", "initial_pose", "init_perturbation")
     )
     loc_settings = LocalizerSettings(**{**loc_settings.__dict__, "seed": int(cfg.seed)})
-    localizer = PaperLocalizer(aerial.points, make_backend(cfg.backend, rec.map_info.resolution), loc_settings)
+    localizer = PaperLocalizer(aerial.points, make_backend(cfg.backend, rec.map_info.resolution), loc_settings, aerial.unknown)
     criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")
     criteria.validate()
     predicted = initial_pose(rec, cfg.localizer)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -12,19 +11,16 @@ from lanebench.errors import ConfigError, require
 from lanebench.recording import Recording, load_recording
 
 
-def synthetic_config(world: DictConfig | dict[str, Any]) -> Any:
-    """SyntheticConfig from the `dataset.world` mapping; unknown keys are a config error."""
+def synthetic_config(world: DictConfig) -> Any:
+    """SyntheticConfig from the `dataset.world` mapping; bad keys or values name dataset.world.<key>."""
     from lanebench.world.generate import SyntheticConfig
 
-    values = OmegaConf.to_container(world, resolve=True) if isinstance(world, DictConfig) else dict(world)
+    values = OmegaConf.to_container(world, resolve=True)
     assert isinstance(values, dict)
-    fields = {f.name: f for f in dataclasses.fields(SyntheticConfig)}
-    unknown = sorted(set(values) - set(fields))
-    if unknown:
-        raise ConfigError(f"dataset.world.{unknown[0]}", f"unknown key (known: {', '.join(sorted(fields))})")
-    converted = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
     try:
-        return SyntheticConfig(**converted)
+        return SyntheticConfig.from_dict({str(k): v for k, v in values.items()})
+    except ConfigError as exc:
+        raise ConfigError(f"dataset.world.{exc.key}", exc.problem) from None
     except (TypeError, ValueError) as exc:
         raise ConfigError("dataset.world", str(exc)) from None
 

@@ -3,6 +3,8 @@
 Faithful default: the next frame's predicted pose is this frame's result (no motion model);
 `motion="odometry"` composes the odometry increment onto it instead. A frame with too few
 lane or map points, or whose best ICP is not usable, keeps the prediction and is flagged.
+Onboard points that the prediction places in map regions with no information (suppressed
+glare) are left out of registration and scoring when `skip_unknown` is on.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lanebench.errors import require
+from lanebench.features.aerial import UnknownRegions
 from lanebench.geometry import compose, transform_points
 from lanebench.registration import Registration, RegistrationResult
 
@@ -33,6 +36,7 @@ class LocalizerSettings:
     min_roi_points: int = 50
     max_nn_rmse: float = 0.25  # a best candidate worse than this is not trusted (metres)
     motion: str = "none"  # 'none' (paper) or 'odometry'
+    skip_unknown: bool = True  # drop onboard points that land in suppressed (glare) map regions
 
     def validate(self) -> None:
         require(
@@ -64,6 +68,7 @@ class FrameEstimate:
     roi_points: np.ndarray
     roi_polygon: np.ndarray
     n_source: int
+    n_skipped: int
     register_time_s: float
 
     @property
@@ -95,6 +100,7 @@ class PaperLocalizer:
     map_cloud: np.ndarray
     backend: Registration
     settings: LocalizerSettings = field(default_factory=LocalizerSettings)
+    unknown: UnknownRegions | None = None
 
     def __post_init__(self) -> None:
         self.settings.validate()
@@ -127,10 +133,25 @@ class PaperLocalizer:
         s = self.settings
         guesses = self.initial_guesses(predicted)
         roi_points, polygon = self.roi(predicted)
+        n_all = len(source)
+        if s.skip_unknown and self.unknown is not None and n_all:
+            source = source[~self.unknown.covers(transform_points(predicted, source))]
+        skipped = n_all - len(source)
 
         def keep(status: str, candidates: list[RegistrationResult], best: RegistrationResult | None, dt: float) -> FrameEstimate:
             return FrameEstimate(
-                frame, predicted.copy(), predicted, status, best, candidates, guesses, roi_points, polygon, len(source), dt
+                frame,
+                predicted.copy(),
+                predicted,
+                status,
+                best,
+                candidates,
+                guesses,
+                roi_points,
+                polygon,
+                len(source),
+                skipped,
+                dt,
             )
 
         if len(source) < s.min_source_points:
@@ -144,4 +165,6 @@ class PaperLocalizer:
         best = min(candidates, key=lambda r: r.nn_rmse)
         if not np.isfinite(best.nn_rmse) or not np.all(np.isfinite(best.pose)) or best.nn_rmse > s.max_nn_rmse:
             return keep("bad_fit", candidates, best, dt)
-        return FrameEstimate(frame, best.pose, predicted, "ok", best, candidates, guesses, roi_points, polygon, len(source), dt)
+        return FrameEstimate(
+            frame, best.pose, predicted, "ok", best, candidates, guesses, roi_points, polygon, len(source), skipped, dt
+        )

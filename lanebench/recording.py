@@ -343,8 +343,16 @@ def write_recording(
     initial_pose: np.ndarray | None = None,
     lane_width: float | None = None,
     extra: dict[str, Any] | None = None,
+    frame_format: str = "png",
+    jpeg_quality: int = 95,
 ) -> Path:
-    """Write a recording folder in the shared format; frames may be a generator (streamed)."""
+    """Write a recording folder in the shared format; frames may be a generator (streamed).
+
+    `frame_format` is 'png' (lossless) or 'jpg' (about 6x smaller for noisy camera frames).
+    """
+    if frame_format not in ("png", "jpg"):
+        raise ValueError(f"frame_format must be 'png' or 'jpg', got {frame_format!r}")
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if frame_format == "jpg" else []
     root.mkdir(parents=True, exist_ok=True)
     (root / "frames").mkdir(exist_ok=True)
     cv2.imwrite(str(root / "map.png"), map_image)
@@ -354,7 +362,7 @@ def write_recording(
     write_camera_yaml(root / "camera.yaml", camera)
     n = 0
     for i, img in enumerate(frames):
-        cv2.imwrite(str(root / "frames" / f"{i:06d}.png"), img)
+        cv2.imwrite(str(root / "frames" / f"{i:06d}.{frame_format}"), img, params)
         n += 1
     if n != len(timestamps):
         raise ValueError(f"wrote {n} frames but got {len(timestamps)} timestamps")

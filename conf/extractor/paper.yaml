@@ -7,7 +7,7 @@ onboard:
   roi_erode_px: 3
   segmentation:
     max_line_width: 0.06
-    tophat_threshold: 0.25
+    contrast_threshold: 0.25
     max_saturation: 0.35
     min_cluster_area: 0.0005
   polyfit:
@@ -20,11 +20,12 @@ onboard:
     max_lines: 4
 aerial:
   voxel: 0.0
-  glare_level: 1.6
-  glare_min_area: 0.01
-  glare_dilate: 0.03
+  glare_level: 240.0  # local background this bright (0..255) = saturated reflection
+  glare_min_area: 0.002
+  glare_dilate: 0.02
+  unknown_margin: 0.05  # glare grown by this is "unknown": onboard points there are skipped
   segmentation:
     max_line_width: 0.06
-    tophat_threshold: 0.25
+    contrast_threshold: 0.25
     max_saturation: 0.35
     min_cluster_area: 0.0005

@@ -11,6 +11,7 @@ min_source_points: 30
 min_roi_points: 50
 max_nn_rmse: 0.25             # metres; a worse best fit keeps the prediction (flagged)
 motion: none                  # none (paper) | odometry (compose odometry increments)
+skip_unknown: true            # onboard points landing in suppressed glare (no map evidence) are skipped
 init: recording               # recording (dataset.yaml initial_pose) | groundtruth
 initial_pose: null            # explicit [x, y, yaw] overrides both
 init_perturbation: [0.0, 0.0, 0.0]  # [forward m, left m, yaw deg] added to the first pose

@@ -1,5 +1,9 @@
 """Aerial-map lane features: glare suppression, white extraction, white-structure removal,
 and the marking pixels as a world-metre point cloud (map.yaml conventions).
+
+Reflections are suppressed by measuring contrast against the local background (which
+contains the glare), so tape under a partial reflection survives; saturated cores, where
+the map shows nothing, are masked out and reported.
 """
 
 from __future__ import annotations
@@ -12,11 +16,10 @@ import numpy as np
 from lanebench.errors import require
 from lanebench.features.segment import (
     WhiteSegmentation,
-    brightness_and_saturation,
     remove_small_clusters,
     remove_wide_strokes,
     voxel_downsample,
-    white_tophat_mask,
+    white_marking_mask,
 )
 from lanebench.recording import MapInfo
 
@@ -26,31 +29,50 @@ class AerialSettings:
     """Knobs of the map extractor (metres unless noted)."""
 
     segmentation: WhiteSegmentation = field(default_factory=WhiteSegmentation)
-    glare_level: float = 1.6  # background brighter than this x median brightness is glare
-    glare_min_area: float = 0.01  # m²; glare regions smaller than this are ignored
-    glare_dilate: float = 0.03  # grow glare regions by this much before suppressing
+    glare_level: float = 240.0  # local background at least this bright (0..255) is saturated glare
+    glare_min_area: float = 0.002  # m²; smaller saturated regions are not treated as glare
+    glare_dilate: float = 0.02  # grow glare regions by this much before suppressing
+    unknown_margin: float = 0.05  # grow them again into "unknown" regions that onboard points skip
     voxel: float = 0.0
 
     def validate(self) -> None:
         self.segmentation.validate("extractor.aerial")
-        require(self.glare_level > 1.0, "extractor.aerial.glare_level", "must be > 1")
+        require(0 < self.glare_level <= 255, "extractor.aerial.glare_level", "must be in (0, 255]")
         require(self.voxel >= 0, "extractor.aerial.voxel", "must be >= 0")
+        require(self.unknown_margin >= 0, "extractor.aerial.unknown_margin", "must be >= 0")
+
+
+@dataclass
+class UnknownRegions:
+    """Parts of the map that show nothing (saturated glare): no evidence for or against a marking."""
+
+    mask: np.ndarray  # bool, map raster
+    info: MapInfo
+
+    def covers(self, world_pts: np.ndarray) -> np.ndarray:
+        """True for each Nx2 world point that falls in an unknown region (outside the map: False)."""
+        uv = np.floor(self.info.world_to_pixel(world_pts) + 0.5).astype(np.int64)
+        h, w = self.mask.shape
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        out = np.zeros(len(world_pts), bool)
+        out[inside] = self.mask[uv[inside, 1], uv[inside, 0]]
+        return out
 
 
 @dataclass
 class AerialFeatures:
-    """The map's marking mask, the suppressed glare mask, and the cloud in world metres."""
+    """The map's marking mask, the suppressed glare mask, the cloud in world metres, and the
+    unknown regions (glare grown by unknown_margin) where onboard points cannot be checked."""
 
     mask: np.ndarray
     glare: np.ndarray
     points: np.ndarray
+    unknown: UnknownRegions
 
 
-def glare_mask(value: np.ndarray, resolution: float, cfg: AerialSettings) -> np.ndarray:
-    """Large, very bright regions (specular reflections) as a uint8 mask."""
-    k = max(3, round(4 * cfg.segmentation.max_line_width / resolution) | 1)
-    background = cv2.morphologyEx(value, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    bright = (background > cfg.glare_level * max(float(np.median(value)), 8.0)).astype(np.uint8) * 255
+def glare_mask(background: np.ndarray, resolution: float, cfg: AerialSettings) -> np.ndarray:
+    """Saturated reflections (uint8 mask): there the map holds no information at all."""
+    bright = (background >= cfg.glare_level).astype(np.uint8) * 255
     bright = remove_small_clusters(bright, int(cfg.glare_min_area / resolution**2))
     d = round(cfg.glare_dilate / resolution)
     if d > 0:
@@ -62,12 +84,13 @@ def extract_aerial(map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings) -> A
     """Marking cloud of an aerial orthomosaic."""
     cfg.validate()
     res = info.resolution
-    value, _ = brightness_and_saturation(map_bgr)
-    glare = glare_mask(value, res, cfg)
-    valid = glare == 0
-    mask, _ = white_tophat_mask(map_bgr, valid, res, cfg.segmentation)
+    mask, background = white_marking_mask(map_bgr, np.ones(map_bgr.shape[:2], bool), res, cfg.segmentation)
+    glare = glare_mask(background, res, cfg)
+    mask[glare > 0] = 0
     mask = remove_wide_strokes(mask, cfg.segmentation.max_line_width / res)
     mask = remove_small_clusters(mask, int(cfg.segmentation.min_cluster_area / res**2))
     rows, cols = np.nonzero(mask)
     pts = voxel_downsample(info.pixel_to_world(cols, rows), cfg.voxel)
-    return AerialFeatures(mask, glare, pts)
+    m = round(cfg.unknown_margin / res)
+    unknown = cv2.dilate(glare, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))) if m > 0 else glare
+    return AerialFeatures(mask, glare, pts, UnknownRegions(unknown > 0, info))

@@ -13,7 +13,7 @@ import numpy as np
 
 from lanebench.camera import BirdsEyeView
 from lanebench.errors import require
-from lanebench.features.segment import WhiteSegmentation, remove_small_clusters, voxel_downsample, white_tophat_mask
+from lanebench.features.segment import WhiteSegmentation, remove_small_clusters, voxel_downsample, white_marking_mask
 
 
 @dataclass(frozen=True)
@@ -144,7 +144,7 @@ class OnboardExtractor:
         bev = self.bev.warp(image_bgr)
         t1 = time.perf_counter()
         res = self.bev.spec.resolution
-        mask, _ = white_tophat_mask(bev, self._roi, res, s.segmentation)
+        mask, _ = white_marking_mask(bev, self._roi, res, s.segmentation)
         mask = remove_small_clusters(mask, int(s.segmentation.min_cluster_area / res**2))
         rr, cc = np.nonzero(mask)
         xy = self._xy[rr, cc]

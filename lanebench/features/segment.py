@@ -1,9 +1,10 @@
 """White-marking segmentation shared by the onboard and aerial extractors.
 
-Markings are thin, bright and unsaturated. A white top-hat (image minus its morphological
-opening with a kernel wider than any marking) keeps thin bright strokes and removes floor
-gradients, large glare and wide white objects; dividing by the median brightness makes the
-threshold follow exposure changes.
+Markings are thin, bright and unsaturated. The local background of every pixel is the
+morphological opening of the brightness with a disc wider than any marking (thin bright
+strokes vanish from it; floor gradients, glare and wide white objects stay). A marking pixel
+is brighter than (1 + contrast_threshold) times its local background: a ratio, so the test
+follows exposure changes and still finds tape inside unsaturated reflections.
 """
 
 from __future__ import annotations
@@ -21,13 +22,13 @@ class WhiteSegmentation:
     """Thresholds of the white top-hat segmentation (widths in metres, converted per raster)."""
 
     max_line_width: float = 0.06  # strokes wider than this are not markings
-    tophat_threshold: float = 0.25  # top-hat / median brightness of the ROI
+    contrast_threshold: float = 0.25  # a marking is this much brighter than its local background
     max_saturation: float = 0.35  # HSV saturation 0..1; white is unsaturated
     min_cluster_area: float = 0.0005  # m²; smaller connected blobs are noise
 
     def validate(self, prefix: str) -> None:
         require(self.max_line_width > 0, f"{prefix}.max_line_width", "must be > 0")
-        require(self.tophat_threshold > 0, f"{prefix}.tophat_threshold", "must be > 0")
+        require(self.contrast_threshold > 0, f"{prefix}.contrast_threshold", "must be > 0")
         require(0 < self.max_saturation <= 1, f"{prefix}.max_saturation", "must be in (0, 1]")
         require(self.min_cluster_area >= 0, f"{prefix}.min_cluster_area", "must be >= 0")
 
@@ -41,17 +42,21 @@ def brightness_and_saturation(bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vmax, sat
 
 
-def white_tophat_mask(
+def local_background(value: np.ndarray, resolution: float, max_line_width: float) -> np.ndarray:
+    """Brightness with every stroke thinner than 2 x max_line_width opened away."""
+    k = max(3, round(2 * max_line_width / resolution) | 1)
+    return cv2.morphologyEx(value, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+
+
+def white_marking_mask(
     bgr: np.ndarray, valid: np.ndarray, resolution: float, cfg: WhiteSegmentation
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(mask uint8 0/255 of thin white strokes, top-hat response) inside `valid` of a raster."""
+    """(mask uint8 0/255 of thin white strokes inside `valid`, local background brightness)."""
     value, sat = brightness_and_saturation(bgr)
-    k = max(3, round(2 * cfg.max_line_width / resolution) | 1)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-    tophat = cv2.morphologyEx(value, cv2.MORPH_TOPHAT, kernel)
-    ref = float(np.median(value[valid])) if valid.any() else 1.0
-    mask = (tophat > cfg.tophat_threshold * max(ref, 8.0)) & (sat < cfg.max_saturation) & valid
-    return mask.astype(np.uint8) * 255, tophat
+    background = local_background(value, resolution, cfg.max_line_width)
+    bright = value > (1.0 + cfg.contrast_threshold) * np.maximum(background, 8.0)
+    mask = bright & (sat < cfg.max_saturation) & valid
+    return mask.astype(np.uint8) * 255, background
 
 
 def remove_small_clusters(mask: np.ndarray, min_area_px: int) -> np.ndarray:
@@ -65,16 +70,15 @@ def remove_small_clusters(mask: np.ndarray, min_area_px: int) -> np.ndarray:
 
 
 def remove_wide_strokes(mask: np.ndarray, max_width_px: float) -> np.ndarray:
-    """Drop blobs whose thickest part is wider than max_width_px (white objects, not tape)."""
-    n, labels = cv2.connectedComponents(mask, connectivity=8)
-    if n <= 1:
-        return mask
+    """Drop the parts of the mask thicker than max_width_px (white objects, glare rims), and
+    their surroundings within one max width, while keeping thin tape that merely touches them."""
     dist = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
-    thickest = np.zeros(n, np.float32)
-    np.maximum.at(thickest, labels.ravel(), dist.ravel())
-    keep = 2.0 * thickest <= max_width_px
-    keep[0] = False
-    return (keep[labels] * 255).astype(np.uint8)
+    wide = (dist > max_width_px / 2).astype(np.uint8)
+    if not wide.any():
+        return mask
+    r = max(1, int(np.ceil(max_width_px)))
+    region = cv2.dilate(wide, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    return np.where(region > 0, 0, mask).astype(np.uint8)
 
 
 def voxel_downsample(pts: np.ndarray, voxel: float) -> np.ndarray:

@@ -1,0 +1,344 @@
+"""Generate complete synthetic recordings (the shared folder format plus ground truth) and cache them by config hash."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+from lanebench.camera import Camera, Intrinsics, Mount
+from lanebench.errors import require
+from lanebench.recording import write_recording
+from lanebench.world.aerial import AerialMap, AerialStyle, render_aerial
+from lanebench.world.camera_render import render_frame
+from lanebench.world.clutter import ClutterSpec
+from lanebench.world.drive import DriveSpec, Run, drive
+from lanebench.world.floor import FloorStyle
+from lanebench.world.markings import RoadSpec
+from lanebench.world.noise import rng_for
+from lanebench.world.photometric import Exposure, OnboardStyle
+from lanebench.world.scene import World, WorldSpec, build_world
+from lanebench.world.schedules import exposure_schedule, wobble_schedule, wobbled_mount
+from lanebench.world.track import TRACK_NAMES
+
+GENERATOR_VERSION = "1"  # bump whenever the same config would render different bytes
+COMPLETE_MARKER = ".lanebench-complete"
+TRUTH_DIR = "truth"
+
+
+@dataclass(frozen=True)
+class SyntheticConfig:
+    """Every knob of a synthetic recording; everything is deterministic from `seed`."""
+
+    name: str = ""  # recording name ("" = synthetic-<track>-seed<seed>)
+    seed: int = 0
+    # track and paint
+    track: str = "oval"
+    lane_width: float = 0.30  # metres between adjacent marking centres
+    line_width: float = 0.025
+    dash_length: float = 0.15
+    gap_length: float = 0.15
+    dash_drop: float = 0.0  # fraction of centre dashes missing (worn paint), in the world and so in both views
+    # world around the track
+    ground_resolution: float = 0.0025  # metres per texel of the true floor the camera sees
+    room_margin: float = 1.4  # metres from the outer paint edge to the walls
+    n_boxes: int = 4
+    wall_strip: bool = True
+    pipe: bool = True
+    cable: bool = True
+    # aerial map
+    map_resolution: float = 0.005  # metres per map pixel
+    map_margin: float = 0.6  # metres of floor around the outer paint edge
+    n_glare: int = 7
+    glare_strength: float = 1.0
+    illumination_gradient: float = 0.25
+    mosaic_patches: float = 0.04
+    map_blur: float = 0.6  # pixels
+    map_jpeg_quality: int = 82  # 0 = no JPEG softening
+    # onboard camera (camera.yaml gets exactly these)
+    image_width: int = 640
+    image_height: int = 480
+    fx: float = 400.0
+    fy: float = 400.0
+    cx: float = 320.0
+    cy: float = 240.0
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    mount_x: float = 0.10
+    mount_y: float = 0.0
+    mount_z: float = 0.18
+    mount_pitch_deg: float = 22.0
+    mount_yaw_deg: float = 0.0
+    mount_roll_deg: float = 0.0
+    # onboard image degradations
+    wobble_deg: float = 0.7  # bound of the unmodelled per-frame pitch / roll of the camera
+    exposure_strength: float = 1.0  # 0 = fixed exposure
+    noise_strength: float = 1.0  # 0 = no sensor noise
+    read_noise: float = 2.0
+    shot_noise: float = 0.35
+    blur_sigma: float = 0.7
+    vignetting: float = 0.25
+    frame_format: str = "jpg"  # frames/*.jpg (like most cameras) or lossless png (about 6x larger)
+    frame_jpeg_quality: int = 95
+    # the run
+    speed: float = 0.5  # m/s
+    fps: float = 10.0
+    n_frames: int | None = None  # overrides laps when set
+    laps: float = 1.0
+    start_s: float = 0.0
+    speed_variation: float = 0.0
+    wander: float = 0.025  # std (m) of the lateral wander in the lane
+    wander_wavelength: float = 4.0
+    odom_scale_error: float = 0.02
+    odom_yaw_bias: float = 0.004  # rad/s
+    odom_trans_noise: float = 0.01
+    odom_yaw_noise: float = 0.002
+
+    def __post_init__(self) -> None:
+        require(self.track in TRACK_NAMES, "track", f"unknown track {self.track!r}; choose one of {', '.join(TRACK_NAMES)}")
+        require(self.lane_width > self.line_width > 0, "lane_width", "needs lane_width > line_width > 0")
+        require(self.dash_length > 0 and self.gap_length >= 0, "dash_length", "dash_length must be > 0 and gap_length >= 0")
+        require(0.0 <= self.dash_drop <= 1.0, "dash_drop", f"must be within [0, 1], got {self.dash_drop}")
+        for key in ("ground_resolution", "map_resolution", "fx", "fy", "mount_z", "speed", "fps", "laps"):
+            require(getattr(self, key) > 0, key, f"must be > 0, got {getattr(self, key)}")
+        require(self.image_width > 0 and self.image_height > 0, "image_width", "image size must be positive")
+        require(self.n_frames is None or self.n_frames >= 1, "n_frames", f"must be >= 1 or null, got {self.n_frames}")
+        require(len(self.distortion) in (4, 5, 8), "distortion", "needs 4, 5 or 8 OpenCV coefficients")
+        require(0 <= self.map_jpeg_quality <= 100, "map_jpeg_quality", "must be within [0, 100]")
+        require(self.frame_format in ("jpg", "png"), "frame_format", f"must be 'jpg' or 'png', got {self.frame_format!r}")
+        require(1 <= self.frame_jpeg_quality <= 100, "frame_jpeg_quality", "must be within [1, 100]")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SyntheticConfig:
+        """Build from a plain mapping (e.g. a Hydra node); unknown keys are an error."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        require(not unknown, unknown[0] if unknown else "", "unknown synthetic config key")
+        values = dict(data)
+        if "distortion" in values:
+            values["distortion"] = tuple(float(d) for d in values["distortion"])
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON/YAML-safe mapping of every field."""
+        d = asdict(self)
+        d["distortion"] = list(self.distortion)
+        return d
+
+    @property
+    def recording_name(self) -> str:
+        """The name written to dataset.yaml."""
+        return self.name or f"synthetic-{self.track}-seed{self.seed}"
+
+    def road(self) -> RoadSpec:
+        """Road cross-section and paint pattern."""
+        return RoadSpec(self.lane_width, self.line_width, self.dash_length, self.gap_length, self.dash_drop)
+
+    def world_spec(self) -> WorldSpec:
+        """Everything that defines the physical world."""
+        clutter = ClutterSpec(n_boxes=self.n_boxes, wall_strip=self.wall_strip, pipe=self.pipe, cable=self.cable)
+        return WorldSpec(self.track, self.road(), FloorStyle(), clutter, self.ground_resolution, self.room_margin, self.seed)
+
+    def aerial_style(self) -> AerialStyle:
+        """How the drone map is captured and degraded."""
+        return AerialStyle(
+            self.map_resolution,
+            self.map_margin,
+            self.n_glare,
+            self.glare_strength,
+            self.illumination_gradient,
+            self.mosaic_patches,
+            self.map_blur,
+            self.map_jpeg_quality,
+        )
+
+    def camera(self) -> Camera:
+        """The nominal onboard camera (written to camera.yaml)."""
+        intr = Intrinsics(self.image_width, self.image_height, self.fx, self.fy, self.cx, self.cy, tuple(self.distortion))
+        mount = Mount(self.mount_x, self.mount_y, self.mount_z, self.mount_pitch_deg, self.mount_yaw_deg, self.mount_roll_deg)
+        return Camera(intr, mount)
+
+    def onboard_style(self) -> OnboardStyle:
+        """Optical and sensor effects of the onboard camera."""
+        return OnboardStyle(self.blur_sigma, self.vignetting, self.read_noise, self.shot_noise, self.noise_strength)
+
+    def drive_spec(self) -> DriveSpec:
+        """Speed, run length, wander and odometry errors."""
+        return DriveSpec(
+            self.speed,
+            self.fps,
+            self.n_frames,
+            self.laps,
+            self.start_s,
+            self.speed_variation,
+            self.wander,
+            self.wander_wavelength,
+            self.odom_scale_error,
+            self.odom_yaw_bias,
+            self.odom_trans_noise,
+            self.odom_yaw_noise,
+        )
+
+
+def config_hash(cfg: SyntheticConfig) -> str:
+    """Hex digest of the config and the generator version: equal digests mean byte-identical recordings."""
+    payload = json.dumps({"version": GENERATOR_VERSION, "config": cfg.to_dict()}, sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def recording_key(cfg: SyntheticConfig) -> str:
+    """Folder name of a cached recording: track, seed and a short config hash."""
+    return f"{cfg.track}-seed{cfg.seed}-{config_hash(cfg)[:16]}"
+
+
+def simulate_run(cfg: SyntheticConfig, world: World) -> Run:
+    """Ground truth and odometry of the configured run in this world."""
+    return drive(world.track, world.road, cfg.drive_spec(), rng_for(cfg.seed, "drive"))
+
+
+def camera_schedules(cfg: SyntheticConfig, n: int) -> tuple[list[Exposure], np.ndarray]:
+    """Per-frame auto-exposure states and (pitch, roll) mount wobble in degrees for n frames."""
+    exposures = exposure_schedule(n, cfg.fps, cfg.exposure_strength, rng_for(cfg.seed, "exposure"))
+    return exposures, wobble_schedule(n, cfg.fps, cfg.wobble_deg, rng_for(cfg.seed, "wobble"))
+
+
+def frame_stream(
+    cfg: SyntheticConfig, world: World, run: Run, exposures: list[Exposure], wobble: np.ndarray
+) -> Iterator[np.ndarray]:
+    """Onboard frames of the run, rendered one at a time (wobbled mount, exposure drift, sensor noise)."""
+    camera = cfg.camera()
+    style = cfg.onboard_style()
+    for i in range(len(run.groundtruth)):
+        mount = wobbled_mount(camera.mount, wobble[i])
+        yield render_frame(
+            world,
+            camera,
+            run.groundtruth.pose(i),
+            mount=mount,
+            exposure=exposures[i],
+            style=style,
+            rng=rng_for(cfg.seed, "sensor", i),
+        )
+
+
+def _progress(frames: Iterator[np.ndarray], total: int, desc: str, enabled: bool) -> Iterator[np.ndarray]:
+    """Wrap the frame stream in a tqdm bar when enabled and tqdm is importable."""
+    if not enabled:
+        return frames
+    try:
+        from tqdm import tqdm
+    except ImportError:  # progress is a nicety, never a requirement
+        return frames
+    return iter(tqdm(frames, total=total, desc=desc, unit="frame", leave=False))
+
+
+def _write_truth(root: Path, cfg: SyntheticConfig, aerial: AerialMap, wobble: np.ndarray) -> dict[str, str]:
+    """Ground-truth extras under truth/: aerial marking mask and labels, per-frame mount wobble, the config."""
+    truth = root / TRUTH_DIR
+    truth.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(truth / "map_markings.png"), aerial.markings)
+    cv2.imwrite(str(truth / "map_labels.png"), aerial.labels)
+    with (truth / "mount_wobble.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "pitch_offset_deg", "roll_offset_deg"])
+        for i, (p, r) in enumerate(wobble):
+            w.writerow([i, f"{p:.6f}", f"{r:.6f}"])
+    (truth / "config.yaml").write_text(yaml.safe_dump({"generator_version": GENERATOR_VERSION, **cfg.to_dict()}, sort_keys=False))
+    return {
+        "map_markings": f"{TRUTH_DIR}/map_markings.png",
+        "map_labels": f"{TRUTH_DIR}/map_labels.png",
+        "mount_wobble": f"{TRUTH_DIR}/mount_wobble.csv",
+        "config": f"{TRUTH_DIR}/config.yaml",
+    }
+
+
+def generate_recording(cfg: SyntheticConfig, out_dir: Path | str, *, progress: bool = True) -> Path:
+    """Write a complete recording for cfg into out_dir (frames streamed one by one); returns out_dir."""
+    out = Path(out_dir)
+    world = build_world(cfg.world_spec())
+    aerial = render_aerial(world, cfg.aerial_style(), rng_for(cfg.seed, "aerial"))
+    run = simulate_run(cfg, world)
+    gt = run.groundtruth
+    exposures, wobble = camera_schedules(cfg, len(gt))
+    truth = _write_truth(out, cfg, aerial, wobble)
+    frames = _progress(frame_stream(cfg, world, run, exposures, wobble), len(gt), cfg.recording_name, progress)
+    write_recording(
+        out,
+        name=cfg.recording_name,
+        map_image=aerial.image,
+        resolution=aerial.grid.resolution,
+        origin=aerial.grid.origin,
+        camera=cfg.camera(),
+        frames=frames,
+        timestamps=gt.timestamp,
+        groundtruth=gt,
+        odometry=run.odometry,
+        initial_pose=gt.pose(0),
+        lane_width=cfg.lane_width,
+        frame_format=cfg.frame_format,
+        jpeg_quality=cfg.frame_jpeg_quality,
+        extra={
+            "synthetic": {
+                "generator_version": GENERATOR_VERSION,
+                "config_hash": config_hash(cfg),
+                "track": cfg.track,
+                "seed": cfg.seed,
+            },
+            "truth": truth,
+        },
+    )
+    return out
+
+
+def is_complete(folder: Path, cfg: SyntheticConfig) -> bool:
+    """True if folder holds a finished recording of exactly this config (its marker names the config hash)."""
+    marker = folder / COMPLETE_MARKER
+    return marker.is_file() and marker.read_text().strip() == config_hash(cfg)
+
+
+def cached_recording(cfg: SyntheticConfig, cache_root: Path | str, *, progress: bool = True) -> Path:
+    """The recording for cfg under cache_root, generated on first use into a temp folder and renamed into place."""
+    root = Path(cache_root)
+    final = root / recording_key(cfg)
+    if is_complete(final, cfg):
+        return final
+    root.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temps(root, final.name)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=root))
+    try:
+        generate_recording(cfg, tmp, progress=progress)
+        (tmp / COMPLETE_MARKER).write_text(config_hash(cfg) + "\n")
+        if final.exists() and not is_complete(final, cfg):
+            shutil.rmtree(final)  # a folder without the marker was not made by us: never trust it
+        try:
+            os.rename(tmp, final)
+        except OSError:
+            if not is_complete(final, cfg):  # lost a race to a concurrent generator only if it finished
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+def _remove_stale_temps(root: Path, key: str, max_age_s: float = 6 * 3600) -> None:
+    """Delete temp folders of this key left by generators killed hours ago."""
+    now = time.time()
+    for p in root.glob(f".{key}.tmp-*"):
+        try:
+            if now - p.stat().st_mtime > max_age_s:
+                shutil.rmtree(p, ignore_errors=True)
+        except OSError:
+            continue
