@@ -16,6 +16,8 @@ import yaml
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
+REPEAT_KEYS = ("seed", "dataset.world.seed")  # varied to repeat a run: aggregated over, not grouped by
+
 SUMMARY_METRICS = (
     "nn_rmse_px_median",
     "ate_m",
@@ -53,13 +55,13 @@ def read_job(job_dir: Path) -> dict[str, Any]:
 
 
 def collect(sweep_dir: Path) -> tuple[pd.DataFrame, list[str]]:
-    """(one row per job, the parameters that vary across jobs)."""
+    """(one row per job, the parameters that vary across jobs; seeds count as repeats)."""
     jobs = sorted((p.parent.parent for p in sweep_dir.glob("*/.hydra/overrides.yaml")), key=lambda p: (len(p.name), p.name))
     runs = pd.DataFrame([read_job(j) for j in jobs])
     if runs.empty:
         return runs, []
     keys = _override_keys(jobs)
-    overrides = [c for c in runs.columns if c in keys]
+    overrides = [c for c in runs.columns if c in keys and c not in REPEAT_KEYS]
     swept = [c for c in overrides if runs[c].astype(str).nunique() > 1] or overrides
     return runs, swept
 
@@ -75,7 +77,8 @@ def _override_keys(jobs: list[Path]) -> set[str]:
 
 
 def summarize_runs(runs: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
-    """Per combination of swept parameters: run counts and mean / median / p95 of key metrics."""
+    """Per combination of swept parameters: run counts and mean / median / p95 of key metrics
+    (just the value when every combination has a single run)."""
     if runs.empty:
         return runs
     keys = swept or ["status"]
@@ -84,11 +87,15 @@ def summarize_runs(runs: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
         table[k] = table[k].astype(str)
     groups = table.groupby(keys, sort=False, dropna=False)
     out = groups.agg(runs=("job", "size"), failed=("status", lambda s: int((s != "ok").sum())))
+    single = bool((out["runs"] == 1).all())
     for metric in SUMMARY_METRICS:
         if metric not in table.columns:
             continue
         col = pd.to_numeric(table[metric], errors="coerce")
         by = col.groupby([table[k] for k in keys], sort=False, dropna=False)
+        if single:
+            out[metric] = by.first()
+            continue
         out[f"{metric}_mean"] = by.mean()
         out[f"{metric}_median"] = by.median()
         out[f"{metric}_p95"] = by.quantile(0.95)

@@ -111,7 +111,7 @@ def _frame_row(est: FrameEstimate, timestamp: float, map_res: float, times: dict
 def run(cfg: DictConfig, out_dir: Path) -> RunOutputs:
     """Localize the configured recording; write per_frame.csv, metrics.json, TUM files, run.rrd."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    rec = load_dataset(cfg.dataset)
+    rec = load_dataset(cfg.dataset, progress=bool(cfg.logging.progress))
     n_frames = len(rec) if cfg.dataset.max_frames is None else min(len(rec), int(cfg.dataset.max_frames))
     require(n_frames >= 1, "dataset.max_frames", "must be >= 1")
 

@@ -14,6 +14,8 @@ from functools import cached_property
 import cv2
 import numpy as np
 
+from lanebench.errors import require
+
 # Vehicle-body axes (x fwd, y left, z up) -> OpenCV optical axes (x right, y down, z fwd).
 _BODY_TO_OPTICAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 
@@ -125,6 +127,13 @@ class BevSpec:
     y_min: float = -0.75
     y_max: float = 0.75
     resolution: float = 0.005  # metres per BEV pixel
+
+    def __post_init__(self) -> None:
+        require(self.resolution > 0, "bev.resolution", f"must be > 0, got {self.resolution}")
+        require(self.x_max > self.x_min >= 0, "bev.x_min", f"need 0 <= x_min < x_max, got {self.x_min}, {self.x_max}")
+        require(self.y_max > self.y_min, "bev.y_min", f"need y_min < y_max, got {self.y_min}, {self.y_max}")
+        rows, cols = self.shape
+        require(rows * cols <= 16_000_000, "bev.resolution", f"a {cols}x{rows} px BEV is too large; use a coarser resolution")
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -25,7 +25,7 @@ def synthetic_config(world: DictConfig) -> Any:
         raise ConfigError("dataset.world", str(exc)) from None
 
 
-def load_dataset(cfg: DictConfig) -> Recording:
+def load_dataset(cfg: DictConfig, *, progress: bool = True) -> Recording:
     """The Recording a `dataset` config names, generating (and caching) a synthetic one if asked."""
     kind = cfg.kind
     if kind == "folder":
@@ -35,5 +35,5 @@ def load_dataset(cfg: DictConfig) -> Recording:
         from lanebench.world.generate import cached_recording
 
         cache = Path(str(cfg.cache_dir)).expanduser()
-        return load_recording(cached_recording(synthetic_config(cfg.world), cache))
+        return load_recording(cached_recording(synthetic_config(cfg.world), cache, progress=progress))
     raise ConfigError("dataset.kind", f"unknown dataset kind {kind!r} (expected 'synthetic' or 'folder')")

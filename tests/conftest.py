@@ -12,3 +12,12 @@ from tests.handmade import write_handmade_recording
 @pytest.fixture(scope="session")
 def handmade_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_handmade_recording(tmp_path_factory.mktemp("handmade") / "rec", n_frames=12)
+
+
+@pytest.fixture(scope="session")
+def synthetic_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A short default-world recording (every effect on), written by the generator."""
+    from lanebench.world.generate import SyntheticConfig, generate_recording
+
+    cfg = SyntheticConfig(n_frames=40, fps=10.0, seed=3)  # tests/test_features.py rebuilds this world
+    return generate_recording(cfg, tmp_path_factory.mktemp("synthetic") / "rec", progress=False)

@@ -203,9 +203,9 @@ def test_same_seed_same_bytes_different_seed_different(tmp_path: Path) -> None:
     a = generate_recording(SyntheticConfig(**FAST), tmp_path / "a", progress=False)
     b = generate_recording(SyntheticConfig(**FAST), tmp_path / "b", progress=False)
     c = generate_recording(SyntheticConfig(**FAST, seed=1), tmp_path / "c", progress=False)
-    for name in ("frames/000002.png", "map.png", "groundtruth.csv", "odometry.csv", "dataset.yaml"):
+    for name in ("frames/000002.jpg", "map.png", "groundtruth.csv", "odometry.csv", "dataset.yaml"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
-    for name in ("frames/000002.png", "map.png"):
+    for name in ("frames/000002.jpg", "map.png"):
         assert (a / name).read_bytes() != (c / name).read_bytes(), name
 
 

@@ -1,7 +1,7 @@
 # lanebench's own batched 2-D point-to-point ICP (all K initial poses in one batch).
 name: custom
 max_iterations: 50
-max_correspondence_distance: 0.10  # metres
+max_correspondence_distance: 0.05  # metres (a third of the 0.15 m line spacing of a 1:10 road)
 translation_tolerance: 1.0e-4      # metres; a start has converged when its step moves less ...
 rotation_tolerance: 1.0e-4         # ... than this (radians) too
 nearest: lookup    # lookup (precomputed raster table, O(1), rebuilt only when the ROI changes) | kdtree (exact, scipy)

@@ -21,7 +21,7 @@ world:
   map_resolution: 0.005  # metres per aerial-map pixel
   map_margin: 0.6
   n_glare: 7
-  glare_strength: 1.0
+  glare_strength: 0.5  # 1.0 saturates reflections into holes in the tape (hard)
   illumination_gradient: 0.25
   mosaic_patches: 0.04
   map_blur: 0.6
@@ -49,7 +49,7 @@ world:
   frame_format: jpg
   frame_jpeg_quality: 95
   speed: 0.5
-  fps: 10.0
+  fps: 30.0
   n_frames: null  # null = `laps` laps
   laps: 1.0
   start_s: 0.0

@@ -4,7 +4,7 @@ roi_length: 4.0               # metres along the predicted heading (must exceed 
 roi_width: ${.roi_length}     # metres across (square by default)
 roi_forward_offset: 0.0
 n_initial: 9
-spread_xy: 0.10               # metres between neighbouring initial poses
+spread_xy: 0.05               # metres between neighbouring initial poses (< half a dash period)
 spread_yaw_deg: 5.0
 pattern: lattice              # lattice (deterministic) | random (seeded by `seed`)
 min_source_points: 30

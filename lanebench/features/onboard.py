@@ -13,7 +13,13 @@ import numpy as np
 
 from lanebench.camera import BirdsEyeView
 from lanebench.errors import require
-from lanebench.features.segment import WhiteSegmentation, remove_small_clusters, voxel_downsample, white_marking_mask
+from lanebench.features.segment import (
+    WhiteSegmentation,
+    remove_small_clusters,
+    remove_wide_strokes,
+    voxel_downsample,
+    white_marking_mask,
+)
 
 
 @dataclass(frozen=True)
@@ -95,13 +101,17 @@ def fit_lane_lines(x: np.ndarray, y: np.ndarray, x_range: tuple[float, float], c
     fits: list[LaneFit] = []
     for p in starts:
         centre = 0.5 * (edges[p] + edges[p + 1])
+        slope = 0.0  # lateral drift per window, extrapolated so that windows follow curves
         taken = np.zeros(len(x), bool)
         for w in range(cfg.n_windows):
             lo, hi = x0 + w * win_h, x0 + (w + 1) * win_h
             sel = (x >= lo) & (x < hi) & (np.abs(y - centre) < cfg.window_half_width)
             taken |= sel
             if sel.sum() >= 5:
-                centre = float(np.mean(y[sel]))
+                found = float(np.mean(y[sel]))
+                slope = found - centre + slope if w > 0 else 0.0
+                centre = found
+            centre += slope
         if taken.sum() < cfg.min_pixels:
             continue
         xs, ys = x[taken], y[taken]
@@ -119,6 +129,15 @@ def keep_near_fits(x: np.ndarray, y: np.ndarray, fits: list[LaneFit], band: floa
     for f in fits:
         keep |= np.abs(np.polyval(f.coeffs, x) - y) <= band
     return keep
+
+
+def keep_components(labels: np.ndarray, near: np.ndarray, min_fraction: float = 0.5) -> np.ndarray:
+    """Extend `near` to whole blobs: a blob stays when most of its pixels lie near a fitted line,
+    so a line that curves out of its quadratic's band near the horizon is kept in one piece."""
+    n = int(labels.max()) + 1
+    total = np.bincount(labels, minlength=n)
+    inside = np.bincount(labels, weights=near.astype(np.float64), minlength=n)
+    return (inside >= min_fraction * np.maximum(total, 1))[labels] | near
 
 
 @dataclass
@@ -145,6 +164,7 @@ class OnboardExtractor:
         t1 = time.perf_counter()
         res = self.bev.spec.resolution
         mask, _ = white_marking_mask(bev, self._roi, res, s.segmentation)
+        mask = remove_wide_strokes(mask, s.segmentation.max_line_width / res)
         mask = remove_small_clusters(mask, int(s.segmentation.min_cluster_area / res**2))
         rr, cc = np.nonzero(mask)
         xy = self._xy[rr, cc]
@@ -153,7 +173,8 @@ class OnboardExtractor:
             spec = self.bev.spec
             fits = fit_lane_lines(xy[:, 0], xy[:, 1], (spec.x_min, spec.x_max), s.polyfit, res)
             if fits:
-                keep = keep_near_fits(xy[:, 0], xy[:, 1], fits, s.polyfit.band)
+                _, blobs = cv2.connectedComponents(mask, connectivity=8)
+                keep = keep_components(blobs[rr, cc], keep_near_fits(xy[:, 0], xy[:, 1], fits, s.polyfit.band))
                 mask[rr[~keep], cc[~keep]] = 0
                 xy = xy[keep]
         pts = voxel_downsample(xy, s.voxel) * s.scale

@@ -62,7 +62,7 @@ class SyntheticConfig:
     map_resolution: float = 0.005  # metres per map pixel
     map_margin: float = 0.6  # metres of floor around the outer paint edge
     n_glare: int = 7
-    glare_strength: float = 1.0
+    glare_strength: float = 0.5  # 1.0 saturates reflection cores into holes in the tape
     illumination_gradient: float = 0.25
     mosaic_patches: float = 0.04
     map_blur: float = 0.6  # pixels
@@ -93,7 +93,7 @@ class SyntheticConfig:
     frame_jpeg_quality: int = 95
     # the run
     speed: float = 0.5  # m/s
-    fps: float = 10.0
+    fps: float = 30.0
     n_frames: int | None = None  # overrides laps when set
     laps: float = 1.0
     start_s: float = 0.0

@@ -1,0 +1,101 @@
+"""Lane features against the generator's truth: precision / recall of marking pixels, and the
+BEV of a synthetic frame lying on the aerial map at the true pose."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from lanebench.camera import BevSpec, BirdsEyeView, Camera
+from lanebench.features.aerial import AerialSettings, extract_aerial
+from lanebench.features.onboard import OnboardExtractor, lane_spacing
+from lanebench.features.segment import voxel_downsample
+from lanebench.geometry import transform_points
+from lanebench.recording import load_recording
+from lanebench.registration.nearest import KdTree
+from lanebench.world.camera_render import render_marking_mask
+from lanebench.world.generate import SyntheticConfig
+from lanebench.world.scene import build_world
+from lanebench.world.schedules import wobbled_mount
+
+FRAMES = (0, 13, 26, 39)
+SYNTHETIC = SyntheticConfig(n_frames=40, fps=10.0, seed=3)  # the conftest fixture's world
+
+
+def true_map_cloud(rec_root: Path) -> np.ndarray:
+    rec = load_recording(rec_root)
+    truth = cv2.imread(str(rec_root / "truth" / "map_markings.png"), cv2.IMREAD_GRAYSCALE) > 0
+    rows, cols = np.nonzero(truth)
+    return rec.map_info.pixel_to_world(cols, rows)
+
+
+def test_aerial_extraction_precision_recall(synthetic_recording: Path) -> None:
+    rec = load_recording(synthetic_recording)
+    feats = extract_aerial(rec.map_image(), rec.map_info, AerialSettings())
+    truth = cv2.imread(str(synthetic_recording / "truth" / "map_markings.png"), cv2.IMREAD_GRAYSCALE) > 0
+    found = feats.mask > 0
+    # a found pixel counts as right within one pixel of true paint (the map is blurred)
+    near_truth = cv2.dilate(truth.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    precision = (found & near_truth).sum() / found.sum()
+    visible = truth & (feats.glare == 0)  # paint under saturated glare is invisible by construction
+    recall = (found & visible).sum() / visible.sum()
+    # measured on this world: precision ~0.8 (white pipe / cable / box rims remain), recall ~0.95
+    assert precision > 0.7, precision
+    assert recall > 0.9, recall
+
+
+def test_onboard_extraction_precision_recall(synthetic_recording: Path) -> None:
+    """Segmentation quality alone: the truth is rendered through the same wobbled camera as the
+    frame and warped by the same (nominal) BEV, so the geometry error of the wobble cancels."""
+    rec = load_recording(synthetic_recording)
+    world = build_world(SYNTHETIC.world_spec())
+    wobble = np.loadtxt(synthetic_recording / "truth" / "mount_wobble.csv", delimiter=",", skiprows=1)
+    extractor = OnboardExtractor(BirdsEyeView(rec.camera, BevSpec()))
+    precisions, recalls = [], []
+    for i in FRAMES:
+        feats = extractor.extract(rec.image(i))
+        actual = Camera(rec.camera.intrinsics, wobbled_mount(rec.camera.mount, wobble[i, 1:]))
+        truth = (extractor.bev.warp(render_marking_mask(world, actual, rec.groundtruth.pose(i))) > 127) & extractor.bev.valid
+        near = cv2.dilate(truth.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0  # blur widens tape by a pixel
+        found = feats.mask > 0
+        precisions.append((found & near).sum() / max(found.sum(), 1))
+        recalls.append((found & truth).sum() / max(truth.sum(), 1))
+    # measured on this recording: precision 0.99 on three frames, 0.75 where a white box stands
+    # beside the road (its edges pass as thin white strokes)
+    assert np.median(precisions) > 0.95 and min(precisions) > 0.7, precisions
+    assert np.mean(recalls) > 0.8, recalls
+
+
+def test_bev_overlays_map_at_true_pose(synthetic_recording: Path) -> None:
+    rec = load_recording(synthetic_recording)
+    target = KdTree(true_map_cloud(synthetic_recording))
+    extractor = OnboardExtractor(BirdsEyeView(rec.camera, BevSpec()))
+    for i in FRAMES:
+        pts = extractor.extract(rec.image(i)).points
+        assert len(pts) > 500
+        gt = rec.groundtruth.pose(i)
+        d, _ = target.query(transform_points(gt, pts))
+        on_paint = np.mean(d < 0.01)
+        assert np.median(d) < 0.012 and on_paint > 0.5, (i, np.median(d), on_paint)  # the cloud lies on the paint
+        left = gt + np.array([-np.sin(gt[2]), np.cos(gt[2]), 0.0]) * 0.08
+        shifted, _ = target.query(transform_points(left, pts))
+        assert np.mean(shifted < 0.01) < 0.5 * on_paint  # 8 cm to the side, it visibly does not
+
+
+def test_lane_spacing_and_scale(synthetic_recording: Path) -> None:
+    rec = load_recording(synthetic_recording)
+    extractor = OnboardExtractor(BirdsEyeView(rec.camera, BevSpec()))
+    feats = extractor.extract(rec.image(0))
+    assert len(feats.fits) >= 2
+    spacing = lane_spacing(feats.fits, 0.5)
+    assert spacing == pytest.approx(rec.lane_width, abs=0.02)  # adjacent marking centres are a lane apart
+
+
+def test_voxel_downsample_keeps_one_mean_per_cell() -> None:
+    pts = np.array([[0.001, 0.001], [0.004, 0.003], [0.051, 0.0]])
+    out = voxel_downsample(pts, 0.01)
+    assert len(out) == 2
+    assert np.allclose(sorted(out[:, 0]), [0.0025, 0.051])
