@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up lanebench on a fresh Debian/Ubuntu machine: the system library Open3D needs
-# (libusb-1.0), a Python 3.11+ virtual environment in .venv, and the package with dev tools.
+# (libusb-1.0), a Python 3.11+ virtual environment in .venv, and the package with dev tools
+# (LANEBENCH_EXTRAS=dev,cluster adds the Ray and Submitit launchers).
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -20,5 +21,6 @@ fi
 "$PY" -c 'import sys; assert sys.version_info >= (3, 11), "lanebench needs Python >= 3.11"'
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e ".[dev]"
+EXTRAS="${LANEBENCH_EXTRAS:-dev}"  # e.g. LANEBENCH_EXTRAS=dev,cluster for the Ray / Slurm launchers
+.venv/bin/python -m pip install -q -e ".[$EXTRAS]"
 echo "lanebench is set up in .venv ($(.venv/bin/python --version))"

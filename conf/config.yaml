@@ -10,6 +10,7 @@ defaults:
   - _self_
 
 seed: 0  # every random choice (initial-pose pattern 'random', the synthetic world) flows from here
+resume: true  # skip a run whose output folder already holds a finished metrics.json of the same config
 
 metrics:
   success:
@@ -18,13 +19,16 @@ metrics:
     flip_tolerance: 0.5  # |lateral error| within (1 +- this) lane widths = solid/dashed flip
 
 hydra:
-  job:
-    chdir: false
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
   sweep:
-    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.job.num}
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}  # pass a fixed hydra.sweep.dir=... to resume a sweep
+    subdir: ${lanebench_dirname:${hydra.job.override_dirname}}  # one folder per parameter combination (stable across reruns)
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [sweep, resume, logging.progress, hydra.launcher.n_jobs]
   callbacks:
     aggregate:
       _target_: lanebench.aggregate.AggregateCallback

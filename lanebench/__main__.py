@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -12,8 +13,13 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
-from lanebench.config import config_dir
+from lanebench.config import completed_summary, config_dir, config_fingerprint, register_resolvers
 from lanebench.errors import LanebenchError
+
+register_resolvers()
+# For hydra/launcher=ray(_local): keep a local Ray on loopback and send no usage statistics.
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="config")
@@ -22,8 +28,14 @@ def _main(cfg: DictConfig) -> float | None:
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
+    fingerprint = config_fingerprint(cfg)
+    finished = completed_summary(out_dir, fingerprint) if cfg.resume else None
+    if finished is not None:
+        print(f"lanebench: {out_dir}: already complete for this config, skipped (resume=false reruns it)")
+        return finished.get("ate_m")
+    (out_dir / "error.json").unlink(missing_ok=True)
     try:
-        result = run(cfg, out_dir)
+        result = run(cfg, out_dir, fingerprint=fingerprint)
     except (LanebenchError, OmegaConfBaseException) as exc:
         message = str(exc).splitlines()[0]
         atomic_write_text(out_dir / "error.json", json.dumps({"status": "failed", "error": message}))

@@ -56,7 +56,7 @@ def read_job(job_dir: Path) -> dict[str, Any]:
 
 def collect(sweep_dir: Path) -> tuple[pd.DataFrame, list[str]]:
     """(one row per job, the parameters that vary across jobs; seeds count as repeats)."""
-    jobs = sorted((p.parent.parent for p in sweep_dir.glob("*/.hydra/overrides.yaml")), key=lambda p: (len(p.name), p.name))
+    jobs = sorted((p.parent.parent for p in sweep_dir.glob("**/.hydra/overrides.yaml")), key=lambda p: (len(p.name), p.name))
     runs = pd.DataFrame([read_job(j) for j in jobs])
     if runs.empty:
         return runs, []

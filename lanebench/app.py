@@ -108,8 +108,11 @@ def _frame_row(est: FrameEstimate, timestamp: float, map_res: float, times: dict
     }
 
 
-def run(cfg: DictConfig, out_dir: Path) -> RunOutputs:
-    """Localize the configured recording; write per_frame.csv, metrics.json, TUM files, run.rrd."""
+def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
+    """Localize the configured recording; write per_frame.csv, metrics.json, TUM files, run.rrd.
+
+    metrics.json is written last and atomically: its presence means the run is complete.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     rec = load_dataset(cfg.dataset, progress=bool(cfg.logging.progress))
     n_frames = len(rec) if cfg.dataset.max_frames is None else min(len(rec), int(cfg.dataset.max_frames))
@@ -191,7 +194,13 @@ def run(cfg: DictConfig, out_dir: Path) -> RunOutputs:
         table = pd.concat([table, frame_errors(est_poses, gt_poses, lw, criteria)], axis=1)
     summary = summarize(table, est_poses, gt_poses, wall)
     summary.update(
-        {"recording": rec.name, "backend": str(cfg.backend.name), "scale": float(scale), "n_map_points": len(aerial.points)}
+        {
+            "recording": rec.name,
+            "backend": str(cfg.backend.name),
+            "scale": float(scale),
+            "n_map_points": len(aerial.points),
+            "config_fingerprint": fingerprint,
+        }
     )
 
     frames = np.arange(n_frames)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import typing
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,11 +25,47 @@ def config_dir() -> str:
     return str(Path(__file__).resolve().parent.parent / "conf")
 
 
+def safe_dirname(overrides: str) -> str:
+    """A job folder name from Hydra's override_dirname: no path separators, bounded length."""
+    name = overrides.replace("/", "_").replace("\\", "_") or "default"
+    if len(name) > 120:
+        name = f"{name[:100]}-{hashlib.sha256(name.encode()).hexdigest()[:12]}"
+    return name
+
+
+def register_resolvers() -> None:
+    """OmegaConf resolvers the configs use (idempotent; needed before Hydra composes)."""
+    if not OmegaConf.has_resolver("lanebench_dirname"):
+        OmegaConf.register_new_resolver("lanebench_dirname", safe_dirname)
+
+
+def config_fingerprint(cfg: DictConfig) -> str:
+    """Digest of everything that determines a run's results (display-only settings excluded)."""
+    data = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(data, dict)
+    data.pop("resume", None)
+    data.get("logging", {}).pop("progress", None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def completed_summary(out_dir: Path, fingerprint: str) -> dict[str, Any] | None:
+    """The metrics.json of a finished run of the same config in out_dir, else None (resume)."""
+    path = out_dir / "metrics.json"
+    if not path.is_file():
+        return None
+    try:
+        summary = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return summary if summary.get("config_fingerprint") == fingerprint else None
+
+
 def compose(overrides: Sequence[str] = ()) -> DictConfig:
     """The composed run config for these overrides, without starting a Hydra app (experiments)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
+    register_resolvers()
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
         return hydra_compose(config_name="config", overrides=list(overrides))
 
