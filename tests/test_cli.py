@@ -96,3 +96,19 @@ def test_non_editable_install_ships_the_configs(tmp_path: Path) -> None:
     assert module_file.startswith(str(target)) and conf == str(target / "lanebench" / "conf")
     out = lanebench("--help", cwd=tmp_path, env={"PYTHONPATH": str(target)})
     assert out.returncode == 0 and "sweep:" in out.stdout, out.stderr
+
+
+def test_scale_auto_estimates_unit_scale_on_a_metric_recording(handmade_recording: Path, tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    out = lanebench(
+        "dataset=folder",
+        f"dataset.path={handmade_recording}",
+        "extractor.onboard.scale=auto",
+        "logging.rerun=false",
+        f"hydra.run.dir={run_dir}",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((run_dir / "metrics.json").read_text())
+    assert summary["scale"] == pytest.approx(1.0, abs=0.03)  # the BEV is metric already: lane spacing matches
+    assert summary["success_rate"] >= 0.9
