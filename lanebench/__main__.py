@@ -43,6 +43,9 @@ def _main(cfg: DictConfig) -> float | None:
         if multirun:
             return None
         sys.exit(2)
+    except KeyboardInterrupt:
+        print(f"lanebench: interrupted; the frames done so far are in {out_dir / 'per_frame.partial.csv'}", file=sys.stderr)
+        sys.exit(130)
     print(f"lanebench: {out_dir}\n{format_summary(result.summary)}")
     return result.summary.get("ate_m")
 

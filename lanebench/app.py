@@ -6,6 +6,7 @@ propagation) -> metrics against ground truth -> per-frame CSV, metrics.json, TUM
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import time
@@ -45,6 +46,25 @@ def atomic_write_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+class PartialTable:
+    """Per-frame rows appended and flushed as they are made (the table of an interrupted run)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fh = path.open("w", newline="")
+        self._writer: csv.DictWriter | None = None
+
+    def append(self, row: dict[str, Any]) -> None:
+        if self._writer is None:
+            self._writer = csv.DictWriter(self._fh, fieldnames=list(row))
+            self._writer.writeheader()
+        self._writer.writerow(row)
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
 
 
 def initial_pose(rec: Recording, cfg: DictConfig) -> np.ndarray:
@@ -132,7 +152,8 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     require(isinstance(scale, int | float) and scale > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {scale!r}")
     extractor.settings = OnboardSettings(**{**onboard_settings.__dict__, "scale": float(scale)})
 
-    aerial = extract_aerial(rec.map_image(), rec.map_info, to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"))
+    map_bgr = rec.map_image()
+    aerial = extract_aerial(map_bgr, rec.map_info, to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"))
     require(len(aerial.points) > 0, "extractor.aerial", f"no lane markings found in {rec.map_info.image}")
 
     loc_settings = to_dataclass(
@@ -151,7 +172,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
         logger = RunLogger(
             out_dir / "run.rrd",
             map_cloud_world=aerial.points,
-            map_image_bgr=rec.map_image() if cfg.logging.map_image else None,
+            map_image_bgr=map_bgr if cfg.logging.map_image else None,
             map_extent=rec.map_info.extent,
             recording_name=rec.name,
             jpeg_quality=int(cfg.logging.jpeg_quality),
@@ -161,6 +182,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
     bar = tqdm(range(n_frames), desc=f"localizing {rec.name}", unit="frame", disable=not cfg.logging.progress, leave=False)
+    partial = PartialTable(out_dir / "per_frame.partial.csv")  # finished frames survive an interruption
     for i in bar:
         t0 = time.perf_counter()
         image = rec.image(i)
@@ -176,6 +198,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
             "total": time.perf_counter() - t0,
         }
         row = _frame_row(est, float(rec.timestamps[i]), rec.map_info.resolution, times)
+        partial.append(row)
         row["_pose"] = est.pose
         rows.append(row)
         if logger is not None:
@@ -185,6 +208,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     wall = time.perf_counter() - start
     if logger is not None:
         logger.close()
+    partial.close()
 
     table = pd.DataFrame([{k: v for k, v in r.items() if k != "_pose"} for r in rows])
     est_poses = table[["x", "y", "yaw"]].to_numpy()
@@ -210,6 +234,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
         write_tum(out_dir / "groundtruth.tum", Trajectory.from_poses(frames, stamps, gt_poses))
     atomic_write_text(out_dir / "per_frame.csv", table.to_csv(index=False))
     atomic_write_text(out_dir / "metrics.json", json.dumps(summary, indent=2))
+    partial.path.unlink(missing_ok=True)
     return RunOutputs(out_dir, summary, table)
 
 

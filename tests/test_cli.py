@@ -112,3 +112,35 @@ def test_scale_auto_estimates_unit_scale_on_a_metric_recording(handmade_recordin
     summary = json.loads((run_dir / "metrics.json").read_text())
     assert summary["scale"] == pytest.approx(1.0, abs=0.03)  # the BEV is metric already: lane spacing matches
     assert summary["success_rate"] >= 0.9
+
+
+def test_interrupted_run_keeps_finished_frames(handmade_recording: Path, tmp_path: Path) -> None:
+    import signal
+    import time
+
+    run_dir = tmp_path / "run"
+    slow = ["localizer.n_initial=125", "backend.nearest=kdtree", "logging.rerun=false", "logging.progress=false"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "lanebench",
+        "dataset=folder",
+        f"dataset.path={handmade_recording}",
+        f"hydra.run.dir={run_dir}",
+        *slow,
+    ]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    partial = run_dir / "per_frame.partial.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if partial.is_file() and len(partial.read_text().splitlines()) >= 3:  # header + two frames
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    if proc.returncode == 0:
+        pytest.skip("the run finished before it could be interrupted")
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert "interrupted" in err
+    assert len(partial.read_text().splitlines()) >= 3
+    assert not (run_dir / "metrics.json").exists()  # an unfinished run never looks finished
