@@ -12,13 +12,10 @@ the default configuration, `+odometry` only switches the motion model on.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import pandas as pd
-
-from lanebench.app import run
-from lanebench.config import compose
+from common import run_cached  # experiments/ is on sys.path when this file runs as a script
 
 TRACKS = ("oval", "kidney", "rectangle")
 VARIANTS = {"paper (faithful)": [], "paper + odometry": ["localizer.motion=odometry"]}
@@ -36,14 +33,6 @@ COLUMNS = {
 }
 
 
-def run_one(overrides: list[str], out_dir: Path) -> dict:
-    """metrics.json of one run, reusing a finished one (so an interrupted experiment resumes)."""
-    metrics = out_dir / "metrics.json"
-    if metrics.is_file():
-        return json.loads(metrics.read_text())
-    return run(compose(overrides), out_dir).summary
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=None, help="process only the first N frames of each lap")
@@ -59,7 +48,7 @@ def main() -> None:
             if args.frames:
                 overrides.append(f"dataset.max_frames={args.frames}")
             tag = f"{track}-{'odometry' if extra else 'paper'}" + (f"-{args.frames}f" if args.frames else "")
-            summary = run_one(overrides, args.runs / tag)
+            summary, _ = run_cached(overrides, args.runs / tag)
             rows.append({"track": track, "variant": variant, **{v: summary.get(k) for k, v in COLUMNS.items()}})
             print(f"{track:10s} {variant:18s} success {summary['success_rate']:.1%}  ATE {summary['ate_m']:.3f} m", flush=True)
     table = pd.DataFrame(rows)

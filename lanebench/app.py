@@ -19,17 +19,12 @@ import pandas as pd
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from lanebench.camera import BevSpec, BirdsEyeView
-from lanebench.config import to_dataclass
-from lanebench.datasets import load_dataset
 from lanebench.errors import ConfigError, require
-from lanebench.features.aerial import AerialSettings, extract_aerial
-from lanebench.features.onboard import OnboardExtractor, OnboardSettings, lane_spacing
 from lanebench.geometry import compose, relative
-from lanebench.localizer import FrameEstimate, LocalizerSettings, PaperLocalizer
-from lanebench.metrics import SuccessCriteria, frame_errors, summarize
+from lanebench.localizer import FrameEstimate
+from lanebench.metrics import frame_errors, summarize
+from lanebench.pipeline import build_pipeline
 from lanebench.recording import Recording, Trajectory, write_tum
-from lanebench.registration import make_backend
 
 
 @dataclass
@@ -89,20 +84,6 @@ def initial_pose(rec: Recording, cfg: DictConfig) -> np.ndarray:
     return compose(pose, np.array([dx, dy, np.radians(dyaw_deg)]))
 
 
-def estimate_scale(rec: Recording, extractor: OnboardExtractor, lane_width: float, frames: int) -> float:
-    """Map lane width over the onboard lane spacing measured in the first frames (median)."""
-    spec = extractor.bev.spec
-    x_probe = spec.x_min + 0.3 * (spec.x_max - spec.x_min)
-    spacings = []
-    for i in range(min(frames, len(rec))):
-        sp = lane_spacing(extractor.extract(rec.image(i)).fits, x_probe)
-        if sp is not None and sp > 0:
-            spacings.append(sp)
-    if not spacings:
-        raise ConfigError("extractor.onboard.scale", f"auto: no two lane lines found in the first {frames} frames of {rec.root}")
-    return lane_width / float(np.median(spacings))
-
-
 def _frame_row(est: FrameEstimate, timestamp: float, map_res: float, times: dict[str, float]) -> dict[str, Any]:
     best = est.best
     return {
@@ -134,35 +115,11 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     metrics.json is written last and atomically: its presence means the run is complete.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    rec = load_dataset(cfg.dataset, progress=bool(cfg.logging.progress))
+    pipe = build_pipeline(cfg, progress=bool(cfg.logging.progress))
+    rec, extractor, aerial, criteria, scale = pipe.recording, pipe.extractor, pipe.aerial, pipe.criteria, pipe.scale
     n_frames = len(rec) if cfg.dataset.max_frames is None else min(len(rec), int(cfg.dataset.max_frames))
     require(n_frames >= 1, "dataset.max_frames", "must be >= 1")
-
-    bev = BirdsEyeView(rec.camera, to_dataclass(BevSpec, cfg.bev, "bev"))
-    require(bev.valid.mean() > 0.01, "bev", f"the BEV area sees almost no ground through {rec.root}/camera.yaml")
-    onboard_settings = to_dataclass(OnboardSettings, cfg.extractor.onboard, "extractor.onboard", ignore=("scale",))
-    extractor = OnboardExtractor(bev, onboard_settings)
-    scale = cfg.extractor.onboard.scale
-    if scale == "auto":
-        lane_width = rec.lane_width or cfg.extractor.lane_width
-        require(
-            lane_width is not None, "extractor.lane_width", "scale=auto needs dataset.yaml lane_width or extractor.lane_width"
-        )
-        scale = estimate_scale(rec, extractor, float(lane_width), int(cfg.extractor.scale_frames))
-    require(isinstance(scale, int | float) and scale > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {scale!r}")
-    extractor.settings = OnboardSettings(**{**onboard_settings.__dict__, "scale": float(scale)})
-
-    map_bgr = rec.map_image()
-    aerial = extract_aerial(map_bgr, rec.map_info, to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"))
-    require(len(aerial.points) > 0, "extractor.aerial", f"no lane markings found in {rec.map_info.image}")
-
-    loc_settings = to_dataclass(
-        LocalizerSettings, cfg.localizer, "localizer", ignore=("init", "initial_pose", "init_perturbation")
-    )
-    loc_settings = LocalizerSettings(**{**loc_settings.__dict__, "seed": int(cfg.seed)})
-    localizer = PaperLocalizer(aerial.points, make_backend(cfg.backend, rec.map_info.resolution), loc_settings, aerial.unknown)
-    criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")
-    criteria.validate()
+    localizer = pipe.localizer()
     predicted = initial_pose(rec, cfg.localizer)
 
     logger = None
@@ -172,11 +129,11 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
         logger = RunLogger(
             out_dir / "run.rrd",
             map_cloud_world=aerial.points,
-            map_image_bgr=map_bgr if cfg.logging.map_image else None,
+            map_image_bgr=pipe.map_bgr if cfg.logging.map_image else None,
             map_extent=rec.map_info.extent,
             recording_name=rec.name,
             jpeg_quality=int(cfg.logging.jpeg_quality),
-            bev_spec=bev.spec,
+            bev_spec=extractor.bev.spec,
         )
 
     rows: list[dict[str, Any]] = []

@@ -101,15 +101,18 @@ class PaperLocalizer:
     backend: Registration
     settings: LocalizerSettings = field(default_factory=LocalizerSettings)
     unknown: UnknownRegions | None = None
+    offsets: np.ndarray | None = None  # explicit Kx3 initial-pose offsets; None = the settings' pattern
 
     def __post_init__(self) -> None:
         self.settings.validate()
         s = self.settings
-        self._offsets = initial_offsets(s.n_initial, s.spread_xy, np.radians(s.spread_yaw_deg), s.pattern, s.seed)
+        if self.offsets is None:
+            self.offsets = initial_offsets(s.n_initial, s.spread_xy, np.radians(s.spread_yaw_deg), s.pattern, s.seed)
+        self.offsets = np.asarray(self.offsets, dtype=np.float64).reshape(-1, 3)
 
     def initial_guesses(self, predicted: np.ndarray) -> np.ndarray:
         """The K world poses ICP starts from, laid out in the predicted pose's own frame."""
-        return np.array([compose(predicted, o) for o in self._offsets])
+        return np.array([compose(predicted, o) for o in self.offsets])
 
     def roi(self, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Map points inside the heading-oriented ROI rectangle, and its 4 world corners."""

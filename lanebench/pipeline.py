@@ -1,0 +1,108 @@
+"""Build the stages of one run from a config: recording, BEV + onboard extractor (with its
+scale), aerial features, localizer settings and success criteria. `app.run` and the
+experiments share it, so a single-frame study sees exactly what a run sees."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig
+
+from lanebench.camera import BevSpec, BirdsEyeView
+from lanebench.config import compose, to_dataclass
+from lanebench.datasets import load_dataset
+from lanebench.errors import ConfigError, require
+from lanebench.features.aerial import AerialFeatures, AerialSettings, extract_aerial
+from lanebench.features.onboard import OnboardExtractor, OnboardSettings, lane_spacing
+from lanebench.localizer import LocalizerSettings, PaperLocalizer
+from lanebench.metrics import SuccessCriteria
+from lanebench.recording import Recording
+from lanebench.registration import make_backend
+
+
+@dataclass
+class Pipeline:
+    """Everything a run needs before its first frame."""
+
+    cfg: DictConfig
+    recording: Recording
+    map_bgr: np.ndarray
+    extractor: OnboardExtractor
+    aerial: AerialFeatures
+    settings: LocalizerSettings
+    criteria: SuccessCriteria
+
+    @property
+    def map_resolution(self) -> float:
+        return float(self.recording.map_info.resolution)
+
+    @property
+    def lane_width(self) -> float | None:
+        lw = self.recording.lane_width or self.cfg.extractor.lane_width
+        return None if lw is None else float(lw)
+
+    @property
+    def scale(self) -> float:
+        return self.extractor.settings.scale
+
+    def source(self, frame: int) -> np.ndarray:
+        """Vehicle-frame lane cloud of one frame."""
+        return self.extractor.extract(self.recording.image(frame)).points
+
+    def truth(self, frame: int) -> np.ndarray:
+        require(self.recording.groundtruth is not None, "dataset", f"{self.recording.root} has no groundtruth.csv")
+        return self.recording.groundtruth.pose(frame)  # type: ignore[union-attr]
+
+    def localizer(self, backend: str | None = None, offsets: np.ndarray | None = None, **settings: Any) -> PaperLocalizer:
+        """The paper's localizer on this map with the configured (or another named) backend; `settings`
+        override LocalizerSettings fields and `offsets` (Kx3) replaces the initial-pose pattern."""
+        backend_cfg = self.cfg.backend if backend in (None, self.cfg.backend.name) else compose([f"backend={backend}"]).backend
+        return PaperLocalizer(
+            self.aerial.points,
+            make_backend(backend_cfg, self.map_resolution),
+            replace(self.settings, **settings),
+            self.aerial.unknown,
+            offsets=offsets,
+        )
+
+
+def estimate_scale(rec: Recording, extractor: OnboardExtractor, lane_width: float, frames: int) -> float:
+    """Map lane width over the onboard lane spacing measured in the first frames (median)."""
+    spec = extractor.bev.spec
+    x_probe = spec.x_min + 0.3 * (spec.x_max - spec.x_min)
+    spacings = []
+    for i in range(min(frames, len(rec))):
+        sp = lane_spacing(extractor.extract(rec.image(i)).fits, x_probe)
+        if sp is not None and sp > 0:
+            spacings.append(sp)
+    if not spacings:
+        raise ConfigError("extractor.onboard.scale", f"auto: no two lane lines found in the first {frames} frames of {rec.root}")
+    return lane_width / float(np.median(spacings))
+
+
+def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
+    """Validate the config against the recording and build every stage (one-line errors on bad input)."""
+    rec = load_dataset(cfg.dataset, progress=progress)
+    bev = BirdsEyeView(rec.camera, to_dataclass(BevSpec, cfg.bev, "bev"))
+    require(bev.valid.mean() > 0.01, "bev", f"the BEV area sees almost no ground through {rec.root}/camera.yaml")
+    onboard = to_dataclass(OnboardSettings, cfg.extractor.onboard, "extractor.onboard", ignore=("scale",))
+    extractor = OnboardExtractor(bev, onboard)
+    scale = cfg.extractor.onboard.scale
+    if scale == "auto":
+        lane_width = rec.lane_width or cfg.extractor.lane_width
+        require(
+            lane_width is not None, "extractor.lane_width", "scale=auto needs dataset.yaml lane_width or extractor.lane_width"
+        )
+        scale = estimate_scale(rec, extractor, float(lane_width), int(cfg.extractor.scale_frames))
+    require(isinstance(scale, int | float) and scale > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {scale!r}")
+    extractor.settings = replace(onboard, scale=float(scale))
+
+    map_bgr = rec.map_image()
+    aerial = extract_aerial(map_bgr, rec.map_info, to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"))
+    require(len(aerial.points) > 0, "extractor.aerial", f"no lane markings found in {rec.map_info.image}")
+    settings = to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=("init", "initial_pose", "init_perturbation"))
+    criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")
+    criteria.validate()
+    return Pipeline(cfg, rec, map_bgr, extractor, aerial, replace(settings, seed=int(cfg.seed)), criteria)
