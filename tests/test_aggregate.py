@@ -55,7 +55,8 @@ def test_aggregate_mean_median_p95_over_repeats(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("sweep", "key"), [("roi", "localizer.roi_length"), ("inits", "localizer.n_initial"), ("smoke", "localizer.n_initial")]
+    ("sweep", "key"),
+    [("roi", "localizer.roi_length"), ("inits", "localizer.n_initial"), ("smoke", "localizer.n_initial"), ("backend", "backend")],
 )
 def test_sweep_configs_switch_to_multirun(sweep: str, key: str) -> None:
     with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
