@@ -17,6 +17,7 @@ class RegistrationResult:
     `transformation` maps source (vehicle-frame) points into the target (world) frame.
     `nn_rmse` is over all source points against the whole target (the paper's score);
     `inlier_rmse` and `fitness` only count pairs within the max correspondence distance.
+    `iterations` is -1 when the library does not report it (Open3D).
     """
 
     transformation: np.ndarray

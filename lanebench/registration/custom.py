@@ -1,111 +1,121 @@
 """lanebench's own 2-D point-to-point ICP: all K initial poses solved together as one batch.
 
-Each iteration transforms the source from every start at once (K x N x 2), finds nearest
-target points through a precomputed index (raster lookup or KD-tree), and solves the K
-weighted Procrustes problems in closed form. Starts that have converged stop moving.
+Each iteration transforms the source from every still-active start at once (K x N complex64 points in
+the index's local frame), reads the nearest target points from the index (for the raster lookup one
+`cv2.remap` call), weights the pairs (max correspondence distance; optional trimming and Huber / Cauchy
+weights in the spirit of libpointmatcher's TrimmedDist and robust outlier filters) and solves the K
+weighted Procrustes problems in closed form with two batched matmuls. Starts stop as soon as their step
+is below the tolerances (converged) or fewer than 3 pairs remain (starved). The lookup is rebuilt only
+when the target cloud changes. Single-threaded: OpenCV runs with one thread inside set_target / register.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from lanebench.registration.base import IcpSettings, RegistrationResult
-from lanebench.registration.nearest import NearestIndex, build_index, nn_scores
+from lanebench.registration.nearest import NearestIndex, TargetCache, opencv_single_thread
+from lanebench.registration.scoring import (
+    LocalSource,
+    local_poses,
+    p2p_step,
+    residuals,
+    score,
+    score_poses,
+    squared_norm,
+    world_poses,
+)
+
+__all__ = ["ROBUST_KERNELS", "CustomIcp", "score"]
+
+ROBUST_KERNELS = ("none", "huber", "cauchy")
 
 
 @dataclass
 class CustomIcp:
-    """Batched numpy ICP; `nearest` picks the correspondence index ('lookup' or 'kdtree')."""
+    """Batched 2-D ICP; `nearest` picks the correspondence index ('lookup' or 'kdtree').
+
+    `robust` ('none', 'huber', 'cauchy') reweights pairs with scale `robust_scale` (metres);
+    `trim_ratio` < 1 keeps only that fraction of each start's closest pairs (TrimmedDist).
+    """
 
     settings: IcpSettings = field(default_factory=IcpSettings)
     nearest: str = "lookup"
     cell: float = 0.005
     name: str = "custom"
-    _index: NearestIndex | None = field(default=None, init=False, repr=False)
+    robust: str = "none"
+    robust_scale: float = 0.02
+    trim_ratio: float = 1.0
+    _cache: TargetCache = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.robust not in ROBUST_KERNELS:
+            raise ValueError(f"unknown robust kernel {self.robust!r} (expected one of {', '.join(ROBUST_KERNELS)})")
+        if not 0.0 < self.trim_ratio <= 1.0 or self.robust_scale <= 0:
+            raise ValueError(f"need 0 < trim_ratio <= 1 and robust_scale > 0, got {self.trim_ratio}, {self.robust_scale}")
+        self._cache = TargetCache(self.nearest, self.cell, 2.0 * self.settings.max_correspondence_distance)
 
     def set_target(self, target: np.ndarray) -> None:
-        self._index = build_index(self.nearest, target, cell=self.cell, margin=2.0 * self.settings.max_correspondence_distance)
+        self._cache.update(target)
 
     @property
     def index(self) -> NearestIndex:
-        if self._index is None:
-            raise RuntimeError("set_target() must be called before register()")
-        return self._index
+        return self._cache.index
+
+    def weights(self, d2: np.ndarray, scale: float) -> np.ndarray:
+        """(K, N) float32 pair weights from squared local distances (local units of `scale` metres)."""
+        gate = d2 < np.float32((self.settings.max_correspondence_distance / scale) ** 2)
+        if self.trim_ratio < 1.0:
+            kth = max(int(np.ceil(self.trim_ratio * d2.shape[1])) - 1, 0)
+            gate &= d2 <= np.partition(d2, kth, axis=1)[:, kth : kth + 1]
+        if self.robust == "none":
+            return gate.astype(np.float32)
+        k2 = np.float32((self.robust_scale / scale) ** 2)
+        # Huber: 1 inside the scale, scale / distance beyond; Cauchy: 1 / (1 + (distance / scale)^2).
+        w = np.sqrt(k2 / np.maximum(d2, k2)) if self.robust == "huber" else 1.0 / (1.0 + d2 / k2)
+        return np.where(gate, w, np.float32(0.0))
 
     def register(self, source: np.ndarray, initial_poses: np.ndarray) -> list[RegistrationResult]:
+        with opencv_single_thread():
+            return self._register(source, initial_poses)
+
+    def _register(self, source: np.ndarray, initial_poses: np.ndarray) -> list[RegistrationResult]:
+        """register() body (OpenCV single-threaded)."""
         start = time.perf_counter()
         s = self.settings
         index = self.index
-        src = np.asarray(source, dtype=np.float64)
-        init = np.asarray(initial_poses, dtype=np.float64).reshape(-1, 3)
-        k = len(init)
-        yaw = init[:, 2].copy()
-        t = init[:, :2].copy()
-        active = np.ones(k, bool)
+        src = LocalSource.of(source, index.scale)
+        rot, t = local_poses(index, initial_poses)
+        k = len(rot)
         converged = np.zeros(k, bool)
         iterations = np.zeros(k, int)
+        t_tol = s.translation_tolerance / index.scale
+        ids = np.arange(k) if len(src.s) >= 3 else np.arange(0)
+        rot_a, t_a = rot.copy(), t.copy()  # poses of the active starts `ids`
         for _ in range(s.max_iterations):
-            ids = np.flatnonzero(active)
             if ids.size == 0:
                 break
-            c, sn = np.cos(yaw[ids]), np.sin(yaw[ids])
-            px = c[:, None] * src[None, :, 0] - sn[:, None] * src[None, :, 1] + t[ids, 0, None]
-            py = sn[:, None] * src[None, :, 0] + c[:, None] * src[None, :, 1] + t[ids, 1, None]
-            p = np.stack([px, py], axis=-1)
-            d, nn = index.query(p)
-            w = (d < s.max_correspondence_distance).astype(np.float64)
-            n_in = w.sum(axis=1)
-            starved = n_in < 3
-            q = index.points[nn]
-            n_safe = np.maximum(n_in, 1.0)[:, None]
-            mu_p = np.einsum("kn,kni->ki", w, p) / n_safe
-            mu_q = np.einsum("kn,kni->ki", w, q) / n_safe
-            pc = p - mu_p[:, None, :]
-            qc = q - mu_q[:, None, :]
-            cross = np.einsum("kn,kn->k", w, pc[..., 0] * qc[..., 1] - pc[..., 1] * qc[..., 0])
-            dot = np.einsum("kn,kn->k", w, pc[..., 0] * qc[..., 0] + pc[..., 1] * qc[..., 1])
-            dth = np.where(starved, 0.0, np.arctan2(cross, dot))
-            cd, sd = np.cos(dth), np.sin(dth)
-            dtx = mu_q[:, 0] - (cd * mu_p[:, 0] - sd * mu_p[:, 1])
-            dty = mu_q[:, 1] - (sd * mu_p[:, 0] + cd * mu_p[:, 1])
-            dtx = np.where(starved, 0.0, dtx)
-            dty = np.where(starved, 0.0, dty)
-            tx, ty = t[ids, 0], t[ids, 1]
-            t[ids, 0] = cd * tx - sd * ty + dtx
-            t[ids, 1] = sd * tx + cd * ty + dty
-            yaw[ids] = yaw[ids] + dth
-            iterations[ids] += 1
-            step_small = (np.hypot(dtx, dty) < s.translation_tolerance) & (np.abs(dth) < s.rotation_tolerance)
-            done = step_small & ~starved
-            converged[ids[done]] = True
-            active[ids[done | starved]] = False
-        elapsed = (time.perf_counter() - start) / k
-        results = []
-        for j in range(k):
-            pose = np.array([t[j, 0], t[j, 1], np.arctan2(np.sin(yaw[j]), np.cos(yaw[j]))])
-            results.append(
-                score(index, src, pose, s, iterations=int(iterations[j]), converged=bool(converged[j]), time_s=elapsed)
-            )
-        return results
-
-
-def score(
-    index: NearestIndex,
-    source: np.ndarray,
-    pose: np.ndarray,
-    settings: IcpSettings,
-    *,
-    iterations: int,
-    converged: bool,
-    time_s: float,
-) -> RegistrationResult:
-    """Result record for a final pose, scored the same way for every backend."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    world = source @ np.array([[c, s], [-s, c]]) + pose[:2]
-    rmse, inlier_rmse, fitness = nn_scores(index, world, settings.max_correspondence_distance)
-    return RegistrationResult.from_pose(
-        pose, nn_rmse=rmse, inlier_rmse=inlier_rmse, fitness=fitness, iterations=iterations, converged=converged, time_s=time_s
-    )
+            r = residuals(index, src, rot_a, t_a)
+            d_rot, d_t, weight = p2p_step(src, rot_a, self.weights(squared_norm(r), index.scale), r)
+            moving = weight >= 3
+            if not moving.all():
+                d_rot, d_t = np.where(moving, d_rot, 1.0), np.where(moving, d_t, 0.0)
+            rot_a = d_rot * rot_a
+            rot_a /= np.abs(rot_a)
+            t_a = t_a + d_t
+            iterations[ids] += moving
+            done = moving & (np.abs(d_t) < t_tol) & (np.abs(np.angle(d_rot)) < s.rotation_tolerance)
+            stop = done | ~moving
+            if stop.any():
+                converged[ids[done]] = True
+                rot[ids], t[ids] = rot_a, t_a
+                keep = ~stop
+                ids, rot_a, t_a = ids[keep], rot_a[keep], t_a[keep]
+        rot[ids], t[ids] = rot_a, t_a
+        poses = world_poses(index, rot, t)
+        results = score_poses(index, src, poses, s, iterations=iterations, converged=converged, time_s=0.0)
+        elapsed = (time.perf_counter() - start) / max(k, 1)
+        return [replace(r, time_s=elapsed) for r in results]

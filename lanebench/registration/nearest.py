@@ -2,11 +2,18 @@
 
 The lookup rasterises the target once (cell size ~ map pixel) and precomputes, with OpenCV's
 labelled distance transform, the nearest target point of every cell; queries are then one
-array index per point. Distances are always measured to the real point, never to a cell.
+table read per point (`cv2.remap`, nearest). Distances are always measured to the real point,
+never to a cell.
+
+Both indices also answer in a *local frame* (world = origin + scale * local, points as complex64
+x + iy), which is what the batched ICP and the shared scoring use: float32 stays exact to well
+under a micrometre there, and for the lookup the local frame is the raster's own pixel frame.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -14,27 +21,66 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
+_REMAP_LIMIT = 32000  # cv2.remap reads source pixels through 16-bit coordinates
+
+
+@contextmanager
+def opencv_single_thread() -> Iterator[None]:
+    """Run OpenCV single-threaded inside the block, restoring its thread count after.
+
+    The lookup's remaps and gemms are small: OpenCV's thread pool gains nothing on them and, when
+    another process holds the other core, a parallel call can stall for a scheduler slice.
+    """
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(previous)
+
 
 class NearestIndex(Protocol):
     points: np.ndarray
+    origin: np.ndarray  # world position of local (0, 0)
+    scale: float  # metres per local unit
 
     def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(distance, index of the nearest target point) for each of the Nx2 query points."""
+        """(distance, index of the nearest target point) for each of the ...x2 world query points."""
         ...
+
+    def nearest_local(self, p: np.ndarray) -> np.ndarray:
+        """Nearest target point (local frame, complex64) of each complex64 local query point."""
+        ...
+
+
+def centroid(points: np.ndarray) -> np.ndarray:
+    """Mean of Mx2 points (1-D reductions: much faster than reducing axis 0 of an Mx2 array); origin if empty."""
+    return np.array([points[:, 0].mean(), points[:, 1].mean()]) if len(points) else np.zeros(2)
+
+
+def to_local(index: NearestIndex, world: np.ndarray) -> np.ndarray:
+    """...x2 world points as complex64 local-frame points of `index`."""
+    loc = (np.asarray(world, dtype=np.float64) - index.origin) / index.scale
+    return (loc[..., 0] + 1j * loc[..., 1]).astype(np.complex64)
 
 
 @dataclass
 class GridLookup:
     """Precomputed nearest-target table over a raster that extends `margin` beyond the target.
 
-    Exact to within half a cell; use the map resolution as the cell for map clouds.
+    Exact to within half a cell; use the map resolution as the cell for map clouds. The local
+    frame is the raster's pixel frame: local (i, j) is the centre of column i, row j.
     """
 
     points: np.ndarray
     cell: float = 0.005
     margin: float = 0.2
-    _origin: np.ndarray = field(init=False, repr=False)
-    _table: np.ndarray = field(init=False, repr=False)
+    origin: np.ndarray = field(init=False, repr=False)
+    scale: float = field(init=False, repr=False)
+    _corner: np.ndarray = field(init=False, repr=False)
+    _labels: np.ndarray = field(init=False, repr=False)  # (H, W) int32 distance-transform label of each cell
+    _point_of_label: np.ndarray = field(init=False, repr=False)
+    _table: np.ndarray = field(init=False, repr=False)  # (H, W, 2) float32 local coordinates of the nearest point
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float64)
@@ -42,44 +88,71 @@ class GridLookup:
         # Put the lowest point at a cell centre: map clouds sit on a grid of pixel centres, so with
         # cell = map resolution every point owns one cell and lookups carry no along-line bias.
         pad = np.ceil(self.margin / self.cell) * self.cell + 0.5 * self.cell
-        lo = pts.min(axis=0) - pad
-        hi = pts.max(axis=0) + pad
-        self._origin = lo
+        xs, ys = pts[:, 0], pts[:, 1]  # (1-D reductions: much faster than reducing axis 0 of an Mx2 array)
+        lo = np.array([xs.min(), ys.min()]) - pad
+        hi = np.array([xs.max(), ys.max()]) + pad
+        self._corner = lo
+        self.origin = lo + 0.5 * self.cell
+        self.scale = float(self.cell)
         w = int(np.ceil((hi[0] - lo[0]) / self.cell)) + 1
         h = int(np.ceil((hi[1] - lo[1]) / self.cell)) + 1
         col = ((pts[:, 0] - lo[0]) / self.cell).astype(np.int64)
         row = ((pts[:, 1] - lo[1]) / self.cell).astype(np.int64)
-        linear = row * w + col
-        cells, first = np.unique(linear, return_index=True)  # sorted = OpenCV's row-major label order
+        cells, first = np.unique(row * w + col, return_index=True)  # sorted = OpenCV's row-major label order
         src = np.full((h, w), 255, np.uint8)
-        src.flat[cells] = 0
+        src.reshape(-1)[cells] = 0
         _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
-        point_of_label = np.concatenate([[0], first]).astype(np.int32)
-        self._table = point_of_label[labels]
+        self._labels = labels
+        self._point_of_label = np.concatenate([[0], first]).astype(np.int32)
+        local = ((pts - self.origin) / self.cell).astype(np.float32)
+        label_xy = np.empty(len(first) + 1, np.complex64)  # one 8-byte gather fills both coordinates
+        label_xy[0] = 0.0
+        label_xy[1:].view(np.float32).reshape(-1, 2)[:] = local[first]
+        self._table = label_xy.take(labels).view(np.float32).reshape(h, w, 2)
 
     def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        h, w = self._table.shape
-        col = np.clip(((pts[..., 0] - self._origin[0]) / self.cell).astype(np.int64), 0, w - 1)
-        row = np.clip(((pts[..., 1] - self._origin[1]) / self.cell).astype(np.int64), 0, h - 1)
-        idx = self._table[row, col]
+        h, w = self._labels.shape
+        col = np.clip(((pts[..., 0] - self._corner[0]) / self.cell).astype(np.int64), 0, w - 1)
+        row = np.clip(((pts[..., 1] - self._corner[1]) / self.cell).astype(np.int64), 0, h - 1)
+        idx = self._point_of_label.take(self._labels.take(row * w + col))
         diff = self.points[idx] - pts
         return np.sqrt(np.einsum("...i,...i->...", diff, diff)), idx
+
+    def nearest_local(self, p: np.ndarray) -> np.ndarray:
+        h, w = self._labels.shape
+        if max(h, w) < _REMAP_LIMIT:
+            coords = p.view(np.float32).reshape(*p.shape, 2)
+            out = cv2.remap(self._table, coords, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+            return out.view(np.complex64).reshape(p.shape)
+        col = np.clip(np.rint(p.real), 0, w - 1).astype(np.int64)
+        row = np.clip(np.rint(p.imag), 0, h - 1).astype(np.int64)
+        return self._table.view(np.complex64).reshape(h, w).take(row * w + col)
 
 
 @dataclass
 class KdTree:
-    """Exact nearest neighbours with scipy's cKDTree."""
+    """Exact nearest neighbours with scipy's cKDTree; the local frame is metres from the target centroid."""
 
     points: np.ndarray
+    origin: np.ndarray = field(init=False, repr=False)
+    scale: float = field(init=False, repr=False, default=1.0)
     _tree: cKDTree = field(init=False, repr=False)
+    _local: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.points = np.asarray(self.points, dtype=np.float64)
+        self.origin = centroid(self.points)
         self._tree = cKDTree(self.points)
+        self._local = to_local(self, self.points)
 
     def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d, idx = self._tree.query(pts.reshape(-1, 2))
         return d.reshape(pts.shape[:-1]), idx.reshape(pts.shape[:-1])
+
+    def nearest_local(self, p: np.ndarray) -> np.ndarray:
+        world = np.stack([p.real, p.imag], axis=-1).astype(np.float64) * self.scale + self.origin
+        _, idx = self._tree.query(world.reshape(-1, 2))
+        return self._local.take(idx).reshape(p.shape)
 
 
 def build_index(kind: str, points: np.ndarray, *, cell: float, margin: float) -> NearestIndex:
@@ -89,6 +162,33 @@ def build_index(kind: str, points: np.ndarray, *, cell: float, margin: float) ->
     if kind == "kdtree":
         return KdTree(points)
     raise ValueError(f"unknown nearest-neighbour index {kind!r} (expected 'lookup' or 'kdtree')")
+
+
+@dataclass
+class TargetCache:
+    """The nearest index of the last target, rebuilt only when a different cloud arrives."""
+
+    nearest: str
+    cell: float
+    margin: float
+    _target: np.ndarray | None = field(default=None, init=False, repr=False)
+    _index: NearestIndex | None = field(default=None, init=False, repr=False)
+
+    def update(self, target: np.ndarray) -> bool:
+        """Index `target` (Mx2) unless it equals the cached cloud; True if the index was rebuilt."""
+        tgt = np.asarray(target, dtype=np.float64).reshape(-1, 2)
+        if self._target is not None and self._target.shape == tgt.shape and np.array_equal(self._target, tgt):
+            return False
+        with opencv_single_thread():
+            self._index = build_index(self.nearest, tgt, cell=self.cell, margin=self.margin)
+        self._target = tgt.copy()
+        return True
+
+    @property
+    def index(self) -> NearestIndex:
+        if self._index is None:
+            raise RuntimeError("set_target() must be called before register()")
+        return self._index
 
 
 def nn_scores(index: NearestIndex, pts: np.ndarray, max_distance: float) -> tuple[float, float, float]:
