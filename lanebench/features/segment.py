@@ -34,12 +34,10 @@ class WhiteSegmentation:
 
 
 def brightness_and_saturation(bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(value 0..255 float32, saturation 0..1 float32) of a BGR image."""
-    img = bgr.astype(np.float32)
-    vmax = img.max(axis=2)
-    vmin = img.min(axis=2)
-    sat = (vmax - vmin) / np.maximum(vmax, 1.0)
-    return vmax, sat
+    """(value = max channel, min channel) of a BGR uint8 image, both uint8 (HSV's V and, with
+    them, S = (max - min) / max); OpenCV's per-channel max/min are much faster than numpy's."""
+    b, g, r = cv2.split(bgr)
+    return cv2.max(cv2.max(b, g), r), cv2.min(cv2.min(b, g), r)
 
 
 def local_background(value: np.ndarray, resolution: float, max_line_width: float) -> np.ndarray:
@@ -52,10 +50,12 @@ def white_marking_mask(
     bgr: np.ndarray, valid: np.ndarray, resolution: float, cfg: WhiteSegmentation
 ) -> tuple[np.ndarray, np.ndarray]:
     """(mask uint8 0/255 of thin white strokes inside `valid`, local background brightness)."""
-    value, sat = brightness_and_saturation(bgr)
+    value, vmin = brightness_and_saturation(bgr)
     background = local_background(value, resolution, cfg.max_line_width)
-    bright = value > (1.0 + cfg.contrast_threshold) * np.maximum(background, 8.0)
-    mask = bright & (sat < cfg.max_saturation) & valid
+    v = value.astype(np.float32)
+    bright = v > np.float32(1.0 + cfg.contrast_threshold) * np.maximum(background, 8).astype(np.float32)
+    unsaturated = (v - vmin) < np.float32(cfg.max_saturation) * np.maximum(v, 1.0)  # HSV saturation test
+    mask = bright & unsaturated & valid
     return mask.astype(np.uint8) * 255, background
 
 
