@@ -20,9 +20,9 @@ from omegaconf import DictConfig
 from tqdm import tqdm
 
 from lanebench.errors import ConfigError, require
-from lanebench.geometry import compose, relative
+from lanebench.geometry import compose, relative, transform_points
 from lanebench.localizer import FrameEstimate
-from lanebench.metrics import frame_errors, summarize
+from lanebench.metrics import SuccessCriteria, frame_errors, summarize
 from lanebench.pipeline import build_pipeline
 from lanebench.recording import Recording, Trajectory, write_tum
 
@@ -198,21 +198,14 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
 def _log_frame(
     logger: Any, rec: Recording, i: int, image: np.ndarray, feats: Any, est: FrameEstimate, row: dict[str, Any]
 ) -> None:
-    from lanebench.geometry import transform_points
     from lanebench.rerun_log import FrameLog
 
     gt = rec.groundtruth.pose(i) if rec.groundtruth is not None else None
     scalars = {k: float(v) for k, v in row.items() if k.startswith(("nn_rmse", "time_", "fitness")) and v == v}
     flags = {"failed": est.status != "ok"}
     if gt is not None:
-        d = relative(gt, est.pose)
-        scalars.update(
-            {
-                "position_error_m": float(np.hypot(d[0], d[1])),
-                "lateral_error_m": float(d[1]),
-                "heading_error_deg": float(np.degrees(d[2])),
-            }
-        )
+        errors = frame_errors(est.pose[None], gt[None], None, SuccessCriteria()).iloc[0]
+        scalars.update({k: float(errors[k]) for k in ("position_error_m", "lateral_error_m", "heading_error_deg")})
     logger.log_frame(
         FrameLog(
             frame=i,
