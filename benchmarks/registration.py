@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from lanebench.geometry import compose  # noqa: E402
-from lanebench.localizer import initial_offsets  # noqa: E402
+from lanebench.localizers import initial_offsets  # noqa: E402
 from lanebench.registration import make_backend  # noqa: E402
 from lanebench.registration.problems import ProblemSpec, make_problem, perturbed_start, pose_error  # noqa: E402
 

@@ -17,6 +17,7 @@ metrics:
     position_m: 0.10     # a frame succeeds under this position error ...
     heading_deg: 5.0     # ... and this heading error
     flip_tolerance: 0.5  # |lateral error| within (1 +- this) lane widths = solid/dashed flip
+    false_confidence_m: 0.10  # a frame reported `ok` but farther off than this is false confidence
 
 hydra:
   run:

@@ -1,7 +1,7 @@
 """Wire the pipeline stages from a Hydra config and run one recording end to end.
 
-recording -> BEV + onboard features -> paper localizer (ROI, K starts, ICP, lowest RMSE,
-propagation) -> metrics against ground truth -> per-frame CSV, metrics.json, TUM, .rrd.
+recording -> BEV + onboard features -> the configured localizer (paper or robust, one `update` per
+frame) -> metrics against ground truth -> per-frame CSV, metrics.json, TUM, .rrd.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ from tqdm import tqdm
 
 from lanebench.errors import ConfigError, require
 from lanebench.geometry import compose, relative, transform_points
-from lanebench.localizer import FrameEstimate
-from lanebench.metrics import SuccessCriteria, frame_errors, summarize
+from lanebench.localizers import Estimate, FrameInput
+from lanebench.metrics import SuccessCriteria, frame_errors, mount_errors, summarize
 from lanebench.pipeline import build_pipeline
 from lanebench.recording import Recording, Trajectory, write_tum
 
@@ -84,8 +84,11 @@ def initial_pose(rec: Recording, cfg: DictConfig) -> np.ndarray:
     return compose(pose, np.array([dx, dy, np.radians(dyaw_deg)]))
 
 
-def _frame_row(est: FrameEstimate, timestamp: float, map_res: float, times: dict[str, float]) -> dict[str, Any]:
-    best = est.best
+def _frame_row(
+    est: Estimate, timestamp: float, map_res: float, columns: tuple[str, ...], times: dict[str, float]
+) -> dict[str, Any]:
+    """One per_frame.csv row: the shared pose fields, the method's own numbers (fixed columns), timings."""
+    rmse = est.numbers.get("nn_rmse_m", np.nan)
     return {
         "frame": est.frame,
         "timestamp": timestamp,
@@ -96,17 +99,17 @@ def _frame_row(est: FrameEstimate, timestamp: float, map_res: float, times: dict
         "pred_y": est.predicted[1],
         "pred_yaw": est.predicted[2],
         "status": est.status,
-        "nn_rmse_m": best.nn_rmse if best else np.nan,
-        "nn_rmse_px": best.nn_rmse / map_res if best else np.nan,
-        "inlier_rmse_m": best.inlier_rmse if best else np.nan,
-        "fitness": best.fitness if best else np.nan,
-        "iterations": best.iterations if best else 0,
-        "converged": best.converged if best else False,
-        "n_source": est.n_source,
-        "n_skipped": est.n_skipped,
-        "n_roi": len(est.roi_points),
+        **{k: est.numbers.get(k, np.nan) for k in columns},
+        "nn_rmse_px": rmse / map_res,
         **{f"time_{k}_ms": v * 1e3 for k, v in times.items()},
     }
+
+
+def _odometry_step(rec: Recording, i: int) -> np.ndarray | None:
+    """Odometry increment from frame i - 1 to i in the vehicle frame of i - 1 (None: no odometry, or frame 0)."""
+    if rec.odometry is None or i == 0:
+        return None
+    return relative(rec.odometry.pose(i - 1), rec.odometry.pose(i))
 
 
 def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
@@ -119,8 +122,8 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     rec, extractor, aerial, criteria, scale = pipe.recording, pipe.extractor, pipe.aerial, pipe.criteria, pipe.scale
     n_frames = len(rec) if cfg.dataset.max_frames is None else min(len(rec), int(cfg.dataset.max_frames))
     require(n_frames >= 1, "dataset.max_frames", "must be >= 1")
-    localizer = pipe.localizer()
-    predicted = initial_pose(rec, cfg.localizer)
+    localizer = pipe.make_localizer()
+    localizer.start(initial_pose(rec, cfg.localizer))
 
     logger = None
     if cfg.logging.rerun:
@@ -144,19 +147,15 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
         t0 = time.perf_counter()
         image = rec.image(i)
         feats = extractor.extract(image)
-        if i > 0:
-            step = relative(rec.odometry.pose(i - 1), rec.odometry.pose(i)) if rec.odometry is not None else None
-            predicted = localizer.predict(rows[-1]["_pose"], step)
-        est = localizer.step(i, feats.points, predicted)
+        est = localizer.update(FrameInput(i, float(rec.timestamps[i]), feats, _odometry_step(rec, i)))
         times = {
             "bev": feats.time_bev_s,
             "extract": feats.time_extract_s,
             "register": est.register_time_s,
             "total": time.perf_counter() - t0,
         }
-        row = _frame_row(est, float(rec.timestamps[i]), rec.map_info.resolution, times)
+        row = _frame_row(est, float(rec.timestamps[i]), rec.map_info.resolution, localizer.columns, times)
         partial.append(row)
-        row["_pose"] = est.pose
         rows.append(row)
         if logger is not None:
             _log_frame(logger, rec, i, image, feats, est, row)
@@ -167,16 +166,19 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
         logger.close()
     partial.close()
 
-    table = pd.DataFrame([{k: v for k, v in r.items() if k != "_pose"} for r in rows])
+    table = pd.DataFrame(rows)
     est_poses = table[["x", "y", "yaw"]].to_numpy()
     gt_poses = rec.groundtruth.poses[:n_frames] if rec.groundtruth is not None else None
     if gt_poses is not None:
         lw = rec.lane_width or cfg.extractor.lane_width
         table = pd.concat([table, frame_errors(est_poses, gt_poses, lw, criteria)], axis=1)
-    summary = summarize(table, est_poses, gt_poses, wall)
+    summary = summarize(table, est_poses, gt_poses, wall, criteria)
+    summary.update(mount_errors(table, rec))
     summary.update(
         {
             "recording": rec.name,
+            "localizer": localizer.name,
+            **localizer.summary(),
             "backend": str(cfg.backend.name),
             "scale": float(scale),
             "n_map_points": len(aerial.points),
@@ -195,9 +197,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     return RunOutputs(out_dir, summary, table)
 
 
-def _log_frame(
-    logger: Any, rec: Recording, i: int, image: np.ndarray, feats: Any, est: FrameEstimate, row: dict[str, Any]
-) -> None:
+def _log_frame(logger: Any, rec: Recording, i: int, image: np.ndarray, feats: Any, est: Estimate, row: dict[str, Any]) -> None:
     from lanebench.rerun_log import FrameLog
 
     gt = rec.groundtruth.pose(i) if rec.groundtruth is not None else None
@@ -206,6 +206,7 @@ def _log_frame(
     if gt is not None:
         errors = frame_errors(est.pose[None], gt[None], None, SuccessCriteria()).iloc[0]
         scalars.update({k: float(errors[k]) for k in ("position_error_m", "lateral_error_m", "heading_error_deg")})
+    src = est.view.source_vehicle
     logger.log_frame(
         FrameLog(
             frame=i,
@@ -213,11 +214,11 @@ def _log_frame(
             image_bgr=image,
             bev_bgr=feats.bev,
             lane_mask=feats.mask,
-            source_vehicle=feats.points,
-            aligned_world=transform_points(est.pose, feats.points) if len(feats.points) else feats.points,
-            roi_world=est.roi_points,
-            roi_polygon=est.roi_polygon,
-            initial_guesses=est.initial_guesses,
+            source_vehicle=src,
+            aligned_world=transform_points(est.pose, src) if len(src) else src,
+            roi_world=est.view.roi_world,
+            roi_polygon=est.view.roi_polygon,
+            initial_guesses=est.view.initial_guesses,
             estimate=est.pose,
             groundtruth=gt,
             scalars=scalars,

@@ -8,6 +8,7 @@ Per-frame errors are expressed in the ground-truth vehicle frame (lateral = left
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -23,11 +24,13 @@ class SuccessCriteria:
     position_m: float = 0.10
     heading_deg: float = 5.0
     flip_tolerance: float = 0.5  # lateral error within (1 ± this) lane widths counts as a lane flip
+    false_confidence_m: float = 0.10  # an `ok` frame farther off than this is false confidence
 
     def validate(self) -> None:
         require(self.position_m > 0, "metrics.success.position_m", "must be > 0")
         require(self.heading_deg > 0, "metrics.success.heading_deg", "must be > 0")
         require(0 < self.flip_tolerance < 1, "metrics.success.flip_tolerance", "must be in (0, 1)")
+        require(self.false_confidence_m > 0, "metrics.success.false_confidence_m", "must be > 0")
 
 
 def frame_errors(est: np.ndarray, gt: np.ndarray, lane_width: float | None, criteria: SuccessCriteria) -> pd.DataFrame:
@@ -84,13 +87,41 @@ def _p95(x: pd.Series) -> float:
     return float(np.percentile(np.abs(x), 95)) if len(x) else float("nan")
 
 
-def summarize(table: pd.DataFrame, est: np.ndarray, gt: np.ndarray | None, wall_time_s: float) -> dict[str, float | int]:
+def nees(est: np.ndarray, gt: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Normalised estimation error squared per frame (x, y, yaw): chi-square with 3 dof when the covariance is honest."""
+    e = est - gt
+    e[:, 2] = wrap_angle(e[:, 2])
+    out = np.full(len(e), np.nan)
+    good = np.all(np.isfinite(cov.reshape(len(cov), -1)), axis=1)
+    if good.any():
+        out[good] = np.einsum("ni,ni->n", e[good], np.linalg.solve(cov[good], e[good][..., None])[..., 0])
+    return out
+
+
+def mount_errors(table: pd.DataFrame, rec: Any) -> dict[str, float]:
+    """Median |error| of the estimated camera pitch / roll offsets against the generator's truth, when both exist."""
+    path = rec.extra.get("truth", {}).get("mount_wobble") if isinstance(rec.extra.get("truth"), dict) else None
+    if path is None or "pitch_offset_deg" not in table or not (rec.root / path).is_file():
+        return {}
+    truth = pd.read_csv(rec.root / path).iloc[: len(table)]
+    out = {}
+    for axis in ("pitch", "roll"):
+        err = table[f"{axis}_offset_deg"].to_numpy() - truth[f"{axis}_offset_deg"].to_numpy()
+        out[f"{axis}_error_deg_median"] = float(np.nanmedian(np.abs(err)))
+    return out
+
+
+def summarize(
+    table: pd.DataFrame, est: np.ndarray, gt: np.ndarray | None, wall_time_s: float, criteria: SuccessCriteria | None = None
+) -> dict[str, float | int]:
     """Run summary (metrics.json) from the per-frame table; ground-truth entries only when known."""
+    criteria = criteria or SuccessCriteria()
     n = len(table)
     out: dict[str, float | int] = {
         "n_frames": n,
         "frames_ok": int((table["status"] == "ok").sum()),
         "frames_flagged": int((table["status"] != "ok").sum()),
+        **{f"frames_{k}": int(v) for k, v in table["status"].value_counts().items() if k != "ok"},
         "nn_rmse_m_mean": float(table["nn_rmse_m"].mean()),
         "nn_rmse_m_median": float(table["nn_rmse_m"].median()),
         "nn_rmse_px_mean": float(table["nn_rmse_px"].mean()),
@@ -119,6 +150,19 @@ def summarize(table: pd.DataFrame, est: np.ndarray, gt: np.ndarray | None, wall_
                 "heading_error_deg_median": float(table["heading_error_deg"].abs().median()),
                 "heading_error_deg_p95": _p95(table["heading_error_deg"]),
                 "first_failure_frame": int(np.argmin(table["success"].to_numpy())) if not table["success"].all() else -1,
+                "false_confidence_rate": float(
+                    ((table["status"] == "ok") & (table["position_error_m"] > criteria.false_confidence_m)).mean()
+                ),
             }
         )
+        if "cov_xx" in table:
+            from lanebench.localizers.base import covariance_from_columns
+
+            e = nees(est, gt, covariance_from_columns(table))
+            out.update(
+                {
+                    "nees_mean": float(np.nanmean(e)) if np.isfinite(e).any() else float("nan"),
+                    "nees_median": float(np.nanmedian(e)) if np.isfinite(e).any() else float("nan"),
+                }
+            )
     return out

@@ -5,6 +5,7 @@ experiments share it, so a single-frame study sees exactly what a run sees."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -15,8 +16,18 @@ from lanebench.config import compose, to_dataclass
 from lanebench.datasets import load_dataset
 from lanebench.errors import ConfigError, require
 from lanebench.features.aerial import AerialFeatures, AerialSettings, extract_aerial
+from lanebench.features.mount import MountModel
 from lanebench.features.onboard import OnboardExtractor, OnboardSettings, lane_spacing
-from lanebench.localizer import LocalizerSettings, PaperLocalizer
+from lanebench.lanemap import LaneMap
+from lanebench.localizers import (
+    LOCALIZERS,
+    SHARED_KEYS,
+    Localizer,
+    LocalizerSettings,
+    PaperLocalizer,
+    RobustLocalizer,
+    RobustSettings,
+)
 from lanebench.metrics import SuccessCriteria
 from lanebench.recording import Recording
 from lanebench.registration import make_backend
@@ -31,7 +42,7 @@ class Pipeline:
     map_bgr: np.ndarray
     extractor: OnboardExtractor
     aerial: AerialFeatures
-    settings: LocalizerSettings
+    settings: LocalizerSettings  # the paper localizer's (the configured one, or its defaults)
     criteria: SuccessCriteria
 
     @property
@@ -54,6 +65,38 @@ class Pipeline:
     def truth(self, frame: int) -> np.ndarray:
         require(self.recording.groundtruth is not None, "dataset", f"{self.recording.root} has no groundtruth.csv")
         return self.recording.groundtruth.pose(frame)  # type: ignore[union-attr]
+
+    @cached_property
+    def lanemap(self) -> LaneMap:
+        """The whole map's cleaned, classified markings and nearest tables (built on first use)."""
+        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare)
+
+    def make_localizer(self) -> Localizer:
+        """The localizer the config names (`localizer.name`)."""
+        if str(self.cfg.localizer.name) == "paper":
+            return self.localizer()
+        return self.robust()
+
+    def robust(self, **settings: Any) -> RobustLocalizer:
+        """The robust tracker on this map; `settings` override RobustSettings fields."""
+        base = (
+            to_dataclass(RobustSettings, self.cfg.localizer, "localizer", ignore=SHARED_KEYS)
+            if str(self.cfg.localizer.name) == "robust"
+            else RobustSettings()
+        )
+        require(
+            self.lane_width is not None,
+            "extractor.lane_width",
+            "the robust tracker needs dataset.yaml lane_width or extractor.lane_width",
+        )
+        return RobustLocalizer(
+            self.lanemap,
+            self.extractor,
+            MountModel(self.recording.camera, self.scale),
+            float(self.lane_width),  # type: ignore[arg-type]
+            replace(base, **settings),
+            self.aerial.unknown,
+        )
 
     def localizer(self, backend: str | None = None, offsets: np.ndarray | None = None, **settings: Any) -> PaperLocalizer:
         """The paper's localizer on this map with the configured (or another named) backend; `settings`
@@ -88,6 +131,8 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     bev = BirdsEyeView(rec.camera, to_dataclass(BevSpec, cfg.bev, "bev"))
     require(bev.valid.mean() > 0.01, "bev", f"the BEV area sees almost no ground through {rec.root}/camera.yaml")
     onboard = to_dataclass(OnboardSettings, cfg.extractor.onboard, "extractor.onboard", ignore=("scale",))
+    if cfg.localizer.get("polyfit") is False:  # the robust tracker keeps every marking blob (see conf/localizer/robust.yaml)
+        onboard = replace(onboard, polyfit=replace(onboard.polyfit, enabled=False))
     extractor = OnboardExtractor(bev, onboard)
     scale = cfg.extractor.onboard.scale
     if scale == "auto":
@@ -102,7 +147,10 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     map_bgr = rec.map_image()
     aerial = extract_aerial(map_bgr, rec.map_info, to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"))
     require(len(aerial.points) > 0, "extractor.aerial", f"no lane markings found in {rec.map_info.image}")
-    settings = to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=("init", "initial_pose", "init_perturbation"))
+    name = str(cfg.localizer.get("name", "paper"))
+    require(name in LOCALIZERS, "localizer.name", f"unknown localizer {name!r} (available: {', '.join(LOCALIZERS)})")
+    paper = name == "paper"
+    settings = to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=SHARED_KEYS) if paper else LocalizerSettings()
     criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")
     criteria.validate()
     return Pipeline(cfg, rec, map_bgr, extractor, aerial, replace(settings, seed=int(cfg.seed)), criteria)

@@ -8,7 +8,7 @@ import pytest
 
 from lanebench.errors import ConfigError
 from lanebench.geometry import compose, relative, transform_points
-from lanebench.localizer import LocalizerSettings, PaperLocalizer, initial_offsets
+from lanebench.localizers import LocalizerSettings, PaperLocalizer, initial_offsets
 from lanebench.registration import CustomIcp, IcpSettings
 from tests.test_registration import lane_map
 

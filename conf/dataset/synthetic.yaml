@@ -6,7 +6,7 @@ max_frames: null  # process only the first N frames (null = all)
 world:
   name: ''
   seed: ${seed}  # from the top-level seed
-  track: oval  # oval | kidney | rectangle
+  track: oval  # oval | kidney | rectangle | trefoil
   lane_width: 0.3  # metres between adjacent marking centres (1:10 road)
   line_width: 0.025
   dash_length: 0.15

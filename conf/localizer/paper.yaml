@@ -1,5 +1,6 @@
 # The paper's localizer: heading-oriented ROI around the prediction, K initial poses,
 # ICP from each, lowest NN RMSE kept, next prediction = this result (no motion model).
+name: paper
 roi_length: 4.0               # metres along the predicted heading (must exceed the view: see README)
 roi_width: ${.roi_length}     # metres across (square by default)
 roi_forward_offset: 0.0

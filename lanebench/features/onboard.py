@@ -156,6 +156,11 @@ class OnboardExtractor:
         cc, rr = np.meshgrid(np.arange(cols), np.arange(rows))
         self._xy = self.bev.spec.pixel_to_vehicle(cc.ravel(), rr.ravel()).reshape(rows, cols, 2)
 
+    @property
+    def roi(self) -> np.ndarray:
+        """Boolean BEV mask of the ground the extractor looks at (the valid view, eroded)."""
+        return self._roi
+
     def extract(self, image_bgr: np.ndarray) -> OnboardFeatures:
         """Features of one camera image (BGR uint8)."""
         s = self.settings

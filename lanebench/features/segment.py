@@ -90,3 +90,28 @@ def voxel_downsample(pts: np.ndarray, voxel: float) -> np.ndarray:
     sums = np.zeros((len(counts), 2))
     np.add.at(sums, inverse.ravel(), pts)
     return sums / counts[:, None]
+
+
+def component_shapes(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(labels, area px, outer perimeter px) of the 8-connected blobs of a 0/255 mask (index 0 = background).
+
+    A thin strip of length L and width W has area L W and perimeter about 2 L: width 2 area / perimeter
+    and length perimeter / 2 hold for curved strips too, where bounding boxes and moments do not.
+    """
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    perimeter = np.zeros(n)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    for c in contours:
+        x, y = c[0, 0]
+        perimeter[labels[y, x]] += cv2.arcLength(c, True)
+    return labels, stats[:, cv2.CC_STAT_AREA].astype(np.float64), np.maximum(perimeter, 1.0)
+
+
+def grid_subsample(pts: np.ndarray, cell: float) -> np.ndarray:
+    """Indices of one point (the first) per `cell`-sized square: an even spread that keeps point labels."""
+    if cell <= 0 or len(pts) == 0:
+        return np.arange(len(pts))
+    key = np.floor(pts / cell).astype(np.int64)
+    key -= key.min(axis=0)
+    _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
+    return np.sort(first)

@@ -121,10 +121,18 @@ def _kidney(m: int = 4000) -> np.ndarray:
     return np.roll(np.column_stack([x, y]), -start, axis=0)
 
 
+def _trefoil(m: int = 4000) -> np.ndarray:
+    """Dense points of a three-lobed loop (r = 1.8 + 0.25 sin 3t, stretched in x): left and right bends in turn."""
+    t = np.linspace(-np.pi / 2, 3 * np.pi / 2, m, endpoint=False)
+    r = 1.8 + 0.25 * np.sin(3 * t)
+    return np.column_stack([1.35 * r * np.cos(t), r * np.sin(t)])
+
+
 LAYOUTS: dict[str, Callable[[], np.ndarray]] = {
     "oval": lambda: _stadium(straight=3.0, radius=1.1),
     "kidney": _kidney,
     "rectangle": lambda: _rounded_rectangle(width=5.0, height=3.2, radius=0.8),
+    "trefoil": _trefoil,  # added after the robust tracker was developed: its check of generalisation
 }
 TRACK_NAMES: tuple[str, ...] = tuple(LAYOUTS)
 

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from lanebench.errors import require
 from lanebench.features.aerial import UnknownRegions
 from lanebench.geometry import compose, transform_points
+from lanebench.localizers.base import Estimate, FrameInput, ViewData
 from lanebench.registration import Registration, RegistrationResult
 
 
@@ -28,7 +30,7 @@ class LocalizerSettings:
     roi_width: float = 4.0  # across it
     roi_forward_offset: float = 0.0  # ROI centre ahead of the vehicle origin
     n_initial: int = 9
-    spread_xy: float = 0.10
+    spread_xy: float = 0.05  # < half a dash period
     spread_yaw_deg: float = 5.0
     pattern: str = "lattice"  # 'lattice' (deterministic) or 'random' (seeded)
     seed: int = 0
@@ -102,6 +104,17 @@ class PaperLocalizer:
     settings: LocalizerSettings = field(default_factory=LocalizerSettings)
     unknown: UnknownRegions | None = None
     offsets: np.ndarray | None = None  # explicit Kx3 initial-pose offsets; None = the settings' pattern
+    name: str = "paper"
+    columns: tuple[str, ...] = (
+        "nn_rmse_m",
+        "inlier_rmse_m",
+        "fitness",
+        "iterations",
+        "converged",
+        "n_source",
+        "n_skipped",
+        "n_roi",
+    )
 
     def __post_init__(self) -> None:
         self.settings.validate()
@@ -109,6 +122,37 @@ class PaperLocalizer:
         if self.offsets is None:
             self.offsets = initial_offsets(s.n_initial, s.spread_xy, np.radians(s.spread_yaw_deg), s.pattern, s.seed)
         self.offsets = np.asarray(self.offsets, dtype=np.float64).reshape(-1, 3)
+        self.start(np.zeros(3))
+
+    def start(self, pose: np.ndarray) -> None:
+        """First frame starts from `pose` (the paper: a known initial pose)."""
+        self._pose = np.asarray(pose, dtype=np.float64).copy()
+        self._first = True
+
+    def update(self, frame: FrameInput) -> Estimate:
+        """Predict (previous result, plus odometry if enabled), then localize this frame from there."""
+        predicted = self._pose.copy() if self._first else self.predict(self._pose, frame.odometry_step)
+        self._first = False
+        if frame.features is None:
+            return Estimate(frame.index, predicted.copy(), predicted, "unreadable", None, {}, ViewData(np.zeros((0, 2))))
+        est = self.step(frame.index, frame.features.points, predicted)
+        self._pose = est.pose
+        best = est.best
+        numbers = {
+            "nn_rmse_m": best.nn_rmse if best else np.nan,
+            "inlier_rmse_m": best.inlier_rmse if best else np.nan,
+            "fitness": best.fitness if best else np.nan,
+            "iterations": best.iterations if best else 0,
+            "converged": best.converged if best else False,
+            "n_source": est.n_source,
+            "n_skipped": est.n_skipped,
+            "n_roi": len(est.roi_points),
+        }
+        view = ViewData(frame.features.points, est.roi_points, est.roi_polygon, est.initial_guesses)
+        return Estimate(est.frame, est.pose, predicted, est.status, None, numbers, view, est.register_time_s)
+
+    def summary(self) -> dict[str, Any]:
+        return {"motion": self.settings.motion}
 
     def initial_guesses(self, predicted: np.ndarray) -> np.ndarray:
         """The K world poses ICP starts from, laid out in the predicted pose's own frame."""

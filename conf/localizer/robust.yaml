@@ -1,0 +1,35 @@
+# lanebench's robust tracker: motion prior with covariance, solid/dashed-aware likelihood field on the
+# whole map, per-frame camera pitch/roll, MAP selection over dash-period candidates, information-form
+# fusion, health monitor (ok | degenerate | lost). Distance thresholds come from the map and lane width.
+name: robust
+polyfit: false                # keep every line-shaped marking blob: the paper's polynomial band (extractor.onboard.polyfit) drops dashes on tight bends
+motion: auto                  # auto (odometry if the recording has it, else constant_velocity) | odometry | constant_velocity | none
+odometry_noise:               # std per step (AMCL-style): grows with distance and turn driven
+  trans_per_m: 0.05           # metres per metre driven
+  rot_per_rad: 0.05           # radians per radian turned
+  rot_per_m: 0.02             # radians per metre driven
+  trans_per_s: 0.01           # metres per second, whatever the step
+  rot_per_s: 0.01             # radians per second
+  start_speed: 1.0            # m/s (unused by odometry)
+velocity_noise:               # the same for constant velocity (repeats the last estimated motion)
+  trans_per_m: 0.1
+  rot_per_rad: 0.1
+  rot_per_m: 0.05
+  trans_per_s: 0.1            # m/s the speed may change between frames
+  rot_per_s: 0.5              # rad/s the turn rate may change between frames (entering a bend)
+  start_speed: 1.0            # m/s std of the unknown speed before two estimates exist
+init_sigma_xy: 0.03           # metres: how far the first pose may be off
+init_sigma_yaw_deg: 3.0
+mount: estimated              # estimated (pitch and roll per frame, jointly with the pose) | fixed (camera.yaml)
+mount_sigma_deg: 2.0          # std of the camera's pitch / roll about camera.yaml
+mount_rate_deg_s: 10.0        # how fast pitch / roll may change
+class_aware: true             # solid matches solid, dashed matches dashed (false: all markings alike)
+dash_candidates: true         # also start one dash period ahead and behind the prediction
+selection: posterior          # posterior (field likelihood x motion prior) | likelihood (best fit alone)
+fusion: true                  # the motion prior enters the registration (false: registration alone)
+skip_unknown: true            # skip points that the prediction places in map regions without information
+min_source_points: 30
+min_fit_fraction: 0.5         # a frame with fewer points near their marking is lost
+init: recording               # recording (dataset.yaml initial_pose) | groundtruth
+initial_pose: null            # explicit [x, y, yaw] overrides both
+init_perturbation: [0.0, 0.0, 0.0]  # [forward m, left m, yaw deg] added to the first pose

@@ -1,0 +1,29 @@
+"""Localization methods behind one protocol (`Localizer`), looked up by the config's `localizer.name`.
+
+paper: the faithful method of the paper (ROI, K starts, ICP, lowest NN RMSE, propagation).
+robust: lanebench's tracker (motion prior, class-aware likelihood field, mount estimation, fusion, health).
+"""
+
+from __future__ import annotations
+
+from lanebench.localizers.base import Estimate, FrameInput, Localizer, ViewData
+from lanebench.localizers.paper import FrameEstimate, LocalizerSettings, PaperLocalizer, initial_offsets
+from lanebench.localizers.robust import RobustLocalizer, RobustSettings
+
+LOCALIZERS = ("paper", "robust")
+SHARED_KEYS = ("name", "init", "initial_pose", "init_perturbation", "polyfit")  # read by the run, not by a method
+
+__all__ = [
+    "LOCALIZERS",
+    "SHARED_KEYS",
+    "Estimate",
+    "FrameEstimate",
+    "FrameInput",
+    "Localizer",
+    "LocalizerSettings",
+    "PaperLocalizer",
+    "RobustLocalizer",
+    "RobustSettings",
+    "ViewData",
+    "initial_offsets",
+]

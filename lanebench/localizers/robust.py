@@ -1,0 +1,304 @@
+"""lanebench's robust tracker: motion prior, class-aware likelihood field, MAP selection, fusion, health.
+
+Per frame: predict the pose and its covariance (odometry or constant velocity); label the onboard
+marking pixels solid / dashed / unknown; register them on the whole map's likelihood field of their
+own class, jointly with the camera's pitch and roll (the measurement itself then follows the
+wobbling camera), from the prediction and from the prediction shifted by one dash period either
+way (the ambiguity the paper's lowest-RMSE pick falls into); keep the candidate of highest
+posterior (field likelihood x motion prior). The prior enters the registration in information form,
+so a direction the markings do not constrain (along solid lines, a dash period) comes from the
+motion. A health monitor grades every frame ok / degenerate / lost from the fit fraction, the
+normalised innovation and the covariance.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.special import gammaincinv
+
+from lanebench.errors import require
+from lanebench.features.aerial import UnknownRegions
+from lanebench.features.bev_motion import BevMotion
+from lanebench.features.line_classes import classify_pixels, edge_band
+from lanebench.features.mount import MountModel
+from lanebench.features.onboard import OnboardExtractor
+from lanebench.features.segment import grid_subsample
+from lanebench.geometry import compose, transform_points, wrap_angle
+from lanebench.lanemap import LaneMap, LineClass
+from lanebench.localizers.base import COVARIANCE_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
+from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate
+from lanebench.registration.field import FieldFit, FieldRegistration, FieldSettings, Prior
+
+COLUMNS = (
+    "nn_rmse_m",
+    "inlier_rmse_m",
+    "fitness",
+    "iterations",
+    "converged",
+    "n_source",
+    "n_skipped",
+    "n_candidates",
+    "candidate",
+    "innovation_nis",
+    "degeneracy",
+    "pitch_offset_deg",
+    "roll_offset_deg",
+    *COVARIANCE_COLUMNS,
+)
+INNOVATION_PROBABILITY = 0.999  # a correction beyond this chi-square quantile disagrees with the prediction
+
+
+@dataclass(frozen=True)
+class RobustSettings:
+    """Knobs of the robust tracker; every distance threshold is derived from the map and the lane width."""
+
+    motion: str = "auto"  # auto | odometry | constant_velocity | none
+    odometry_noise: MotionNoise = field(default_factory=MotionNoise)
+    velocity_noise: MotionNoise = field(
+        default_factory=lambda: MotionNoise(trans_per_m=0.1, rot_per_rad=0.1, rot_per_m=0.05, trans_per_s=0.1, rot_per_s=0.5)
+    )
+    init_sigma_xy: float = 0.03  # metres: how far the first pose may be off
+    init_sigma_yaw_deg: float = 3.0
+    mount: str = "estimated"  # estimated (pitch and roll per frame) | fixed (camera.yaml)
+    mount_sigma_deg: float = 2.0  # std of the camera's pitch / roll about camera.yaml
+    mount_rate_deg_s: float = 10.0  # how fast pitch / roll may change
+    class_aware: bool = True  # match solid to solid and dashed to dashed (off: every marking alike)
+    dash_candidates: bool = True  # also start one dash period ahead and behind
+    selection: str = "posterior"  # posterior (likelihood x prior) | likelihood (ignores the prior, like lowest RMSE)
+    fusion: bool = True  # the motion prior enters the registration (off: registration alone)
+    skip_unknown: bool = True  # drop points the prediction puts in map regions with no information
+    min_source_points: int = 30
+    min_fit_fraction: float = 0.5  # below this share of points near their marking the frame is lost
+
+    def validate(self) -> None:
+        require(self.motion in tuple(Motion), "localizer.motion", f"must be one of {', '.join(Motion)}, got {self.motion!r}")
+        require(self.mount in ("estimated", "fixed"), "localizer.mount", f"must be 'estimated' or 'fixed', got {self.mount!r}")
+        require(self.selection in ("posterior", "likelihood"), "localizer.selection", "must be 'posterior' or 'likelihood'")
+        for key in ("init_sigma_xy", "init_sigma_yaw_deg", "mount_sigma_deg", "mount_rate_deg_s"):
+            v = getattr(self, key)
+            require(np.isfinite(v) and v > 0, f"localizer.{key}", f"must be a finite number > 0, got {v}")
+        require(0 < self.min_fit_fraction < 1, "localizer.min_fit_fraction", "must be in (0, 1)")
+        self.odometry_noise.validate("localizer.odometry_noise")
+        self.velocity_noise.validate("localizer.velocity_noise")
+
+
+@dataclass
+class RobustLocalizer:
+    """The robust tracker on one LaneMap; `update` is called once per frame after `start`."""
+
+    lanemap: LaneMap
+    extractor: OnboardExtractor
+    mount_model: MountModel
+    lane_width: float
+    settings: RobustSettings = field(default_factory=RobustSettings)
+    unknown: UnknownRegions | None = None
+    name: str = "robust"
+    columns: tuple[str, ...] = COLUMNS
+
+    def __post_init__(self) -> None:
+        s = self.settings
+        s.validate()
+        stats = self.lanemap.stats
+        res = max(self.extractor.bev.spec.resolution, self.lanemap.info.resolution)
+        self.cell = stats.marking_width / 2  # one point per half marking width ...
+        # ... so a marking-width patch (the scale of blur and paint edges) holds (w / cell)^2 = 4 correlated points
+        self.field = FieldRegistration(
+            self.lanemap,
+            self.mount_model,
+            FieldSettings(
+                sigma=float(np.hypot(stats.marking_width / np.sqrt(12), res)),  # uniform paint width + pixel
+                gate=self.lane_width / 4,  # farther than a quarter lane from its line: belongs to no line
+                correlation=(stats.marking_width / self.cell) ** 2,
+            ),
+            estimate_mount=s.mount == "estimated",
+        )
+        self.motion = MotionModel(Motion(s.motion), s.odometry_noise, s.velocity_noise)
+        self._resolved = Motion(s.motion)
+        self._edge = edge_band(self.extractor.roi)
+        self.bev_motion = BevMotion(self.extractor.bev.spec, self.extractor.roi)
+        self._innovation_limit = float(2.0 * gammaincinv(1.5, INNOVATION_PROBABILITY))  # chi-square quantile, 3 dof
+        self.start(np.zeros(3))
+
+    def start(self, pose: np.ndarray) -> None:
+        s = self.settings
+        self._pose = np.asarray(pose, dtype=np.float64).copy()
+        self._cov = np.diag([s.init_sigma_xy**2] * 2 + [np.radians(s.init_sigma_yaw_deg) ** 2])
+        self._mount = np.zeros(2)
+        self._mount_var = np.full(2, np.radians(s.mount_sigma_deg) ** 2)
+        self._first = True
+        self._last_t: float | None = None
+        self._previous_bev: np.ndarray | None = None
+        self.motion.reset()
+
+    # ------------------------------------------------------------------ per frame
+
+    def measurement(self, feats: Any, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """(points, classes, number skipped in unknown map regions) of one frame, evenly subsampled."""
+        pts = feats.points
+        if len(pts) == 0:
+            return pts, np.zeros(0, np.int8), 0
+        if self.settings.class_aware:
+            cls = classify_pixels(feats.mask, self._edge, self.extractor.bev.spec.resolution, self.lanemap.stats.dash_length)
+        else:
+            cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
+        keep = grid_subsample(pts, self.cell)
+        pts, cls = pts[keep], cls[keep]
+        skipped = 0
+        if self.settings.skip_unknown and self.unknown is not None:
+            out = self.unknown.covers(transform_points(predicted, pts))
+            skipped = int(out.sum())
+            pts, cls = pts[~out], cls[~out]
+        return pts, cls, skipped
+
+    def _mount_prior(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, variance) of this frame's pitch / roll: last estimate + random walk, pulled to calibration."""
+        s = self.settings
+        var_walk = self._mount_var + (np.radians(s.mount_rate_deg_s) * dt) ** 2
+        var_cal = np.radians(s.mount_sigma_deg) ** 2
+        var = 1.0 / (1.0 / var_walk + 1.0 / var_cal)
+        return var * self._mount / var_walk, var
+
+    def _prior(self, predicted: np.ndarray, cov: np.ndarray, dt: float) -> Prior:
+        mean_m, var_m = self._mount_prior(dt)
+        info = np.zeros((5, 5))
+        if self.settings.fusion:
+            info[:3, :3] = np.linalg.inv(cov)
+        else:  # registration alone: only a prior weak enough never to matter where the markings speak
+            info[:3, :3] = np.diag([1.0 / self.lane_width**2] * 2 + [1.0 / np.radians(30.0) ** 2])
+        info[3:, 3:] = np.diag(1.0 / var_m)
+        return Prior(np.r_[predicted, mean_m], info)
+
+    def _starts(self, predicted: np.ndarray, cov: np.ndarray, bound: float) -> list[np.ndarray]:
+        """One dash period ahead of and behind the prediction, unless the prior alone rules the shift out:
+        a start that must stay at least half a period away from the prediction costs at least the prior
+        penalty of half a period, and is skipped when that already exceeds `bound` (the best cost so far)."""
+        period = self.lanemap.stats.dash_period
+        if not self.settings.dash_candidates or period is None:
+            return []
+        along = np.array([np.cos(predicted[2]), np.sin(predicted[2])])
+        var_along = float(along @ cov[:2, :2] @ along) if self.settings.fusion else np.inf
+        if 0.5 * (0.5 * period) ** 2 / var_along > bound:
+            return []
+        return [compose(predicted, np.array([k * period, 0.0, 0.0])) for k in (-1, 1)]
+
+    def _select(self, fits: list[FieldFit]) -> int:
+        """Index of the chosen candidate: highest posterior, or (ablation) best fit regardless of the prior."""
+        if self.settings.selection == "likelihood":
+            return min(range(len(fits)), key=lambda j: (-fits[j].inlier_fraction, fits[j].rms))
+        return min(range(len(fits)), key=lambda j: fits[j].cost)
+
+    def update(self, frame: FrameInput) -> Estimate:
+        t0 = time.perf_counter()
+        s = self.settings
+        dt = 0.0 if self._last_t is None else frame.timestamp - self._last_t
+        if self._first:
+            predicted, cov_pred = self._pose.copy(), self._cov.copy()
+        else:
+            predicted, cov_pred = self.motion.predict(self._pose, self._cov, frame.timestamp, frame.odometry_step)
+            self._resolved = self.motion.resolve(frame.odometry_step is not None)
+        self._first = False
+        self._last_t = frame.timestamp
+        if frame.features is None:
+            return self._keep(frame, predicted, cov_pred, "unreadable", t0)
+        pts, cls, skipped = self.measurement(frame.features, predicted)
+        if len(pts) < s.min_source_points:
+            return self._keep(frame, predicted, cov_pred, "lost", t0, n_skipped=skipped)
+        prior = self._prior(predicted, cov_pred, dt)
+        fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior)]
+        if self._needs_seed(frame):
+            predicted, cov_pred = self._seed(frame, fits[0])
+            prior = self._prior(predicted, cov_pred, dt)
+            fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior)]
+        starts = [predicted, *self._starts(predicted, cov_pred, fits[0].cost)]
+        # the mount belongs to the image, not to the candidate: shifted starts keep the prediction's
+        fits += [self.field.fit(pts, cls, np.r_[p, fits[0].mount], prior, free_mount=False) for p in starts[1:]]
+        chosen = self._select(fits)
+        best = fits[chosen]
+        innovation = self._innovation(best, predicted, cov_pred)
+        if s.fusion and innovation > self._innovation_limit:
+            # the evidence disagrees with the prediction: widen the prior as much as the disagreement says, refit
+            wide = cov_pred * (innovation / self._innovation_limit)
+            prior = self._prior(predicted, wide, dt)
+            fits = [self.field.fit(pts, cls, f.state, prior, free_mount=None if j == 0 else False) for j, f in enumerate(fits)]
+            chosen = self._select(fits)
+            best = fits[chosen]
+        cov = best.covariance[:3, :3]
+        status, degeneracy = self._health(best, cov, innovation)
+        self._pose, self._cov = best.pose, cov
+        if s.mount == "estimated":
+            self._mount, self._mount_var = best.mount, np.diag(best.covariance)[3:].copy()
+        self.motion.observe(frame.timestamp, best.pose)
+        self._previous_bev = frame.features.bev
+        numbers = {
+            "nn_rmse_m": best.rms,
+            "inlier_rmse_m": best.rms,
+            "fitness": best.inlier_fraction,
+            "iterations": best.iterations,
+            "converged": best.iterations < self.field.settings.max_iterations,
+            "n_source": best.n_points,
+            "n_skipped": skipped,
+            "n_candidates": len(fits),
+            "candidate": chosen,
+            "innovation_nis": innovation,
+            "degeneracy": degeneracy,
+            "pitch_offset_deg": float(np.degrees(best.mount[0])),
+            "roll_offset_deg": float(np.degrees(best.mount[1])),
+            **covariance_columns(cov),
+        }
+        view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
+        return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
+
+    def _needs_seed(self, frame: FrameInput) -> bool:
+        """Constant velocity with no motion seen yet, and a previous BEV to measure it from."""
+        return (
+            self.motion.resolve(frame.odometry_step is not None) == Motion.CONSTANT_VELOCITY
+            and not self.motion.knows_velocity
+            and self._previous_bev is not None
+        )
+
+    def _seed(self, frame: FrameInput, probe: FieldFit) -> tuple[np.ndarray, np.ndarray]:
+        """Prediction from the floor texture's motion since the last frame (heading change from the lines)."""
+        assert frame.features is not None and self._previous_bev is not None
+        dyaw = float(wrap_angle(probe.pose[2] - self._pose[2]))
+        step, _ = self.bev_motion.step(self._previous_bev, frame.features.bev, dyaw)
+        sigma = 2.0 * self.extractor.bev.spec.resolution  # measured: ~0.7 BEV px on the built-in floors
+        yaw_var = probe.covariance[2, 2] + self._cov[2, 2]
+        return propagate(self._pose, self._cov, step, np.diag([sigma**2, sigma**2, yaw_var]))
+
+    def _innovation(self, fit: FieldFit, predicted: np.ndarray, cov_pred: np.ndarray) -> float:
+        """Normalised innovation squared of the correction: under the model it is chi-square, 3 dof."""
+        d = fit.pose - predicted
+        d[2] = float(wrap_angle(d[2]))
+        spread = cov_pred - fit.covariance[:3, :3]  # covariance of the correction
+        return float(d @ np.linalg.pinv(spread, rcond=1e-9, hermitian=True) @ d)
+
+    def _health(self, fit: FieldFit, cov: np.ndarray, innovation: float) -> tuple[str, float]:
+        """(status, std in metres of the markings' own position fix along its weakest direction).
+
+        Degenerate: the markings alone cannot place the car to within one marking width in some
+        direction (along a solid line, say), so that direction came from the motion prior."""
+        lam = np.linalg.eigvalsh(fit.information[:2, :2])[0]
+        weakest = float(1.0 / np.sqrt(lam)) if lam > 0 else float("inf")
+        spread = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]))
+        s = self.settings
+        if fit.inlier_fraction < s.min_fit_fraction or spread > self.lane_width / 4 or innovation > self._innovation_limit:
+            return "lost", weakest
+        return ("degenerate" if weakest > self.lanemap.stats.marking_width else "ok"), weakest
+
+    def _keep(
+        self, frame: FrameInput, predicted: np.ndarray, cov: np.ndarray, status: str, t0: float, n_skipped: int = 0
+    ) -> Estimate:
+        """No usable measurement: the prediction stands, with its grown covariance."""
+        self._pose, self._cov = predicted, cov
+        self.motion.observe(frame.timestamp, predicted)
+        numbers = {"n_source": 0, "n_skipped": n_skipped, "fitness": 0.0, **covariance_columns(cov)}
+        return Estimate(
+            frame.index, predicted.copy(), predicted, status, cov, numbers, ViewData(np.zeros((0, 2))), time.perf_counter() - t0
+        )
+
+    def summary(self) -> dict[str, Any]:
+        return {"motion": str(self._resolved), "mount": self.settings.mount, **self.lanemap.summary()}

@@ -1,0 +1,178 @@
+"""Gauss-Newton registration of a lane cloud on the whole map's likelihood field, with a prior.
+
+The state is the vehicle pose (x, y, yaw) and, optionally, the camera's pitch and roll offsets from
+camera.yaml (radians), which move every ground point through `MountModel`. Each point's residual is
+its distance to the nearest map marking *of its own class* (LaneMap tables), linearised along the
+distance field's gradient: across the line beside a line (point-to-line, so a solid line gives no
+longitudinal information), towards the dash end beyond a dash. Pairs are Cauchy-weighted with scale
+`sigma`, gated at `gate`, and counted as `correlation` points per independent measurement (pixels of
+one marking are not independent). The prior (motion prediction, mount calibration) enters in
+information form, so the optimum is the MAP estimate and a direction the markings do not constrain
+comes from the prior. The measurement information matrix at the optimum is returned for the
+degeneracy analysis (Censi; Zhang et al. 2016).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lanebench.features.mount import MountModel
+from lanebench.geometry import wrap_angle
+from lanebench.lanemap import LaneMap
+
+STATE = ("x", "y", "yaw", "pitch", "roll")
+
+
+@dataclass(frozen=True)
+class FieldSettings:
+    """Residual model of the likelihood field (metres), all derived from the map and the BEV."""
+
+    sigma: float  # Cauchy scale of a point's distance to its marking
+    gate: float  # farther pairs are outliers (no correspondence)
+    correlation: float = 1.0  # points per independent measurement
+    max_iterations: int = 10
+    tolerance: float = 3e-4  # metres / radians: a smaller step has converged
+
+
+@dataclass(frozen=True)
+class Prior:
+    """Gaussian prior on the 5-vector state (x, y, yaw, pitch, roll) in information form."""
+
+    mean: np.ndarray
+    information: np.ndarray
+
+
+@dataclass(frozen=True)
+class FieldFit:
+    """Result of one field registration: MAP state, information and the evidence behind it."""
+
+    state: np.ndarray  # (5,) x, y, yaw, pitch offset, roll offset (radians)
+    information: np.ndarray  # (5, 5) measurement information at the optimum (no prior)
+    covariance: np.ndarray  # (5, 5) posterior covariance (measurement + prior), fixed entries 0
+    cost: float  # negative log posterior (robust field cost + prior), comparable across starts
+    inlier_fraction: float  # points within the gate of a marking of their class
+    rms: float  # RMS distance of the inliers (metres)
+    n_points: int
+    iterations: int
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.state[:3].copy()
+
+    @property
+    def mount(self) -> np.ndarray:
+        return self.state[3:].copy()
+
+
+def _diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = a - b
+    d[2] = wrap_angle(d[2])
+    return d
+
+
+@dataclass
+class FieldRegistration:
+    """Registers lane clouds on one LaneMap; `estimate_mount` frees the pitch and roll offsets."""
+
+    lanemap: LaneMap
+    mount: MountModel
+    settings: FieldSettings
+    estimate_mount: bool = True
+
+    def _sigmas(self) -> list[float]:
+        """Cauchy scales of the iterations: from half the gate down to sigma (graduated, so that a start a
+        few centimetres off is pulled in by the dash ends instead of having them down-weighted as outliers)."""
+        s = self.settings
+        out = []
+        scale = 0.5 * s.gate
+        while scale > s.sigma:
+            out.append(scale)
+            scale *= 0.5
+        return out + [s.sigma] * max(s.max_iterations - len(out), 1)
+
+    def residuals(
+        self, points: np.ndarray, classes: np.ndarray, state: np.ndarray, jacobian: bool = True, mount: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(signed distance e, inlier mask, (N, 5) de/dstate; mount columns only with `mount`) at `state`."""
+        free_mount = mount and jacobian
+        if free_mount:
+            g, jm = self.mount.jacobian(points, state[3:])
+        else:
+            g, jm = self.mount.apply(points, state[3:]), None
+        c, s = np.cos(state[2]), np.sin(state[2])
+        p = np.column_stack([c * g[:, 0] - s * g[:, 1] + state[0], s * g[:, 0] + c * g[:, 1] + state[1]])
+        q, normal, inside = self.lanemap.nearest(p, classes)
+        r = p - q
+        d = np.hypot(r[:, 0], r[:, 1])
+        beside = d <= 0.5 * self.lanemap.stats.marking_width  # on the paint: the line's own normal
+        direction = np.where(beside[:, None], normal, r / np.maximum(d, 1e-12)[:, None])
+        e = np.einsum("ni,ni->n", direction, r)
+        inlier = inside & (d < self.settings.gate)
+        if not jacobian:
+            return e, inlier, None
+        jac = np.zeros((len(points), 5))
+        jac[:, 0], jac[:, 1] = direction[:, 0], direction[:, 1]
+        dyaw = np.column_stack([-s * g[:, 0] - c * g[:, 1], c * g[:, 0] - s * g[:, 1]])
+        jac[:, 2] = np.einsum("ni,ni->n", direction, dyaw)
+        if jm is not None:
+            for k in range(2):
+                dm = np.column_stack([c * jm[:, 0, k] - s * jm[:, 1, k], s * jm[:, 0, k] + c * jm[:, 1, k]])
+                jac[:, 3 + k] = np.einsum("ni,ni->n", direction, dm)
+        return e, inlier, jac
+
+    def cost(self, e: np.ndarray, inlier: np.ndarray) -> float:
+        """Robust negative log-likelihood of the residuals (outliers cost as much as the gate)."""
+        s = self.settings
+        rho = np.where(inlier, np.log1p((e / s.sigma) ** 2), np.log1p((s.gate / s.sigma) ** 2))
+        return float(0.5 * rho.sum() / s.correlation)
+
+    def fit(
+        self, points: np.ndarray, classes: np.ndarray, start: np.ndarray, prior: Prior, *, free_mount: bool | None = None
+    ) -> FieldFit:
+        """MAP state from `start` (5-vector) under `prior`; mount entries stay at `start`'s unless estimated
+        (`free_mount` overrides the registration's `estimate_mount` for this call)."""
+        s = self.settings
+        mount = self.estimate_mount if free_mount is None else free_mount
+        free = np.array([0, 1, 2, 3, 4]) if mount else np.array([0, 1, 2])
+        state = np.asarray(start, dtype=np.float64).copy()
+        lam = prior.information[np.ix_(free, free)]
+        info = np.zeros((5, 5))
+        iterations = 0
+        sigmas = self._sigmas()
+        for iterations, sigma in enumerate(sigmas, start=1):  # noqa: B007 (the count is reported)
+            e, inlier, jac = self.residuals(points, classes, state, mount=mount)
+            assert jac is not None
+            w = inlier / (1.0 + (e / sigma) ** 2) / (sigma**2 * s.correlation)
+            jf = jac[:, free]
+            h = (jf * w[:, None]).T @ jf
+            info[np.ix_(free, free)] = h
+            grad = jf.T @ (w * e) + lam @ _diff(state, prior.mean)[free]
+            try:
+                step = -np.linalg.solve(h + lam, grad)
+            except np.linalg.LinAlgError:
+                break
+            state[free] += step
+            state[2] = float(wrap_angle(state[2]))
+            if sigma == s.sigma and np.all(np.abs(step) < s.tolerance):
+                break
+        e, inlier, _ = self.residuals(points, classes, state, jacobian=False)
+        dz = _diff(state, prior.mean)
+        total = self.cost(e, inlier) + 0.5 * float(dz @ prior.information @ dz)
+        cov = np.zeros((5, 5))
+        try:
+            cov[np.ix_(free, free)] = np.linalg.inv(info[np.ix_(free, free)] + lam)
+        except np.linalg.LinAlgError:
+            cov[np.ix_(free, free)] = np.inf
+        n = len(points)
+        return FieldFit(
+            state=state,
+            information=info,
+            covariance=cov,
+            cost=total,
+            inlier_fraction=float(inlier.mean()) if n else 0.0,
+            rms=float(np.sqrt(np.mean(e[inlier] ** 2))) if inlier.any() else float("inf"),
+            n_points=n,
+            iterations=iterations,
+        )
