@@ -7,6 +7,7 @@ defaults:
   - localizer: paper
   - backend: custom
   - logging: default
+  - override hydra/job_logging: stdout  # log lines on the console only: no empty __main__.log per run
   - _self_
 
 seed: 0  # every random choice (initial-pose pattern 'random', the synthetic world) flows from here
@@ -41,6 +42,15 @@ hydra:
         python -m lanebench                                   # built-in synthetic recording
         python -m lanebench dataset=folder dataset.path=DIR   # your own recording
         python -m lanebench +sweep=roi                        # multirun over ROI sizes + table
+
+      Options with a fixed set of values (every other value is a number, a path or true/false):
+        dataset=synthetic|folder          dataset.world.track=oval|kidney|rectangle   dataset.strict=false|true
+        dataset.world.frame_format=jpg|png                     extractor.onboard.scale=<number>|auto
+        localizer.motion=none|odometry    localizer.pattern=lattice|random   localizer.init=recording|groundtruth
+        localizer.initial_pose=null|[x,y,yaw]                  localizer.init_perturbation=[forward_m,left_m,yaw_deg]
+        backend=custom|open3d|kiss_icp|small_gicp              backend.nearest=lookup|kdtree
+        backend.robust=none|huber|cauchy (custom)              backend.registration_type=ICP|GICP (small_gicp)
+        logging.rerun=true|false          logging.progress=true|false       resume=true|false
     footer: |
       Outputs per run: per_frame.csv, metrics.json, trajectory.tum, groundtruth.tum, run.rrd
       (open with: rerun run.rrd). Use --cfg job to print the composed config.

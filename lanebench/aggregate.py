@@ -2,12 +2,14 @@
 
 `on_multirun_end` runs once in the launching process (whatever the launcher), so the table is
 built by reading each job's result files back from the sweep directory. Failed jobs appear as
-failed with their error; jobs without results appear as incomplete.
+failed with their error; jobs without results appear as incomplete; either makes the sweep's exit
+status 1. Each row also shows its health (frames flagged, success rate), not only whether it ran.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +21,8 @@ from omegaconf import DictConfig
 REPEAT_KEYS = ("seed", "dataset.world.seed")  # varied to repeat a run: aggregated over, not grouped by
 
 SUMMARY_METRICS = (
+    "n_frames",
+    "frames_flagged",
     "nn_rmse_px_median",
     "ate_m",
     "lateral_error_m_median",
@@ -125,3 +129,8 @@ class AggregateCallback(Callback):
         with pd.option_context("display.width", 200):
             print(f"\nlanebench sweep: {sweep_dir} ({len(table)} rows; aggregate.csv, aggregate.md, runs.csv)")
             print(table.to_markdown(index=False, floatfmt=".4g") if not table.empty else "no runs found")
+        failed = int(table["failed"].sum()) if not table.empty else 0
+        if failed:
+            total = int(table["runs"].sum())
+            print(f"lanebench sweep: {failed} of {total} jobs failed (their errors are in runs.csv)", file=sys.stderr)
+            sys.exit(1)

@@ -67,10 +67,12 @@ def initial_pose(rec: Recording, cfg: DictConfig) -> np.ndarray:
     source = cfg.init
     if cfg.initial_pose is not None:
         pose = np.array(list(cfg.initial_pose), dtype=np.float64)
-        require(pose.shape == (3,), "localizer.initial_pose", "must be [x, y, yaw]")
+        require(pose.shape == (3,) and bool(np.isfinite(pose).all()), "localizer.initial_pose", "must be [x, y, yaw], finite")
+        origin = "localizer.initial_pose"
     elif source == "groundtruth" or (source == "recording" and rec.initial_pose is None and rec.groundtruth is not None):
         require(rec.groundtruth is not None, "localizer.init", f"{rec.root} has no groundtruth.csv to start from")
         pose = rec.groundtruth.pose(0)
+        origin = f"{rec.root}/groundtruth.csv frame 0"
     elif source == "recording":
         if rec.initial_pose is None:
             raise ConfigError(
@@ -78,10 +80,24 @@ def initial_pose(rec: Recording, cfg: DictConfig) -> np.ndarray:
                 f"{rec.root}/dataset.yaml has no initial_pose and no ground truth: pass localizer.initial_pose=[x,y,yaw]",
             )
         pose = rec.initial_pose
+        origin = f"{rec.root}/dataset.yaml initial_pose"
     else:
         raise ConfigError("localizer.init", f"must be 'recording' or 'groundtruth', got {source!r}")
-    dx, dy, dyaw_deg = (float(v) for v in cfg.init_perturbation)
-    return compose(pose, np.array([dx, dy, np.radians(dyaw_deg)]))
+    perturbation = np.array(list(cfg.init_perturbation), dtype=np.float64)
+    require(
+        perturbation.shape == (3,) and bool(np.isfinite(perturbation).all()),
+        "localizer.init_perturbation",
+        "must be [forward_m, left_m, yaw_deg], finite",
+    )
+    start = compose(pose, perturbation * np.array([1.0, 1.0, np.pi / 180]))
+    x_min, x_max, y_min, y_max = rec.map_info.extent
+    require(
+        x_min <= start[0] <= x_max and y_min <= start[1] <= y_max,
+        "localizer.initial_pose",
+        f"the start ({start[0]:.3f}, {start[1]:.3f}) from {origin} lies outside the map "
+        f"[{x_min:.3f}, {x_max:.3f}] x [{y_min:.3f}, {y_max:.3f}] m of {rec.map_info.image}",
+    )
+    return start
 
 
 def _frame_row(est: FrameEstimate, timestamp: float, map_res: float, times: dict[str, float]) -> dict[str, Any]:
@@ -142,12 +158,15 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     partial = PartialTable(out_dir / "per_frame.partial.csv")  # finished frames survive an interruption
     for i in bar:
         t0 = time.perf_counter()
-        image = rec.image(i)
+        image = rec.try_image(i)  # None: unreadable, truncated or wrongly sized (warned; dataset.strict=true raises)
+        readable = image is not None
+        image = image if readable else rec.blank_image()
         feats = extractor.extract(image)
         if i > 0:
             step = relative(rec.odometry.pose(i - 1), rec.odometry.pose(i)) if rec.odometry is not None else None
             predicted = localizer.predict(rows[-1]["_pose"], step)
-        est = localizer.step(i, feats.points, predicted)
+        est = localizer.step(i, feats.points if readable else feats.points[:0], predicted)
+        est.status = est.status if readable else "unreadable"  # no points: the prediction is kept
         times = {
             "bev": feats.time_bev_s,
             "extract": feats.time_extract_s,

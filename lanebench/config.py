@@ -5,14 +5,18 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+import re
+import types
 import typing
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import Container, DictConfig, OmegaConf
 
-from lanebench.errors import ConfigError
+from lanebench.errors import ConfigError, require
+from lanebench.recording import recording_fingerprint
 
 T = TypeVar("T")
 
@@ -26,11 +30,12 @@ def config_dir() -> str:
 
 
 def safe_dirname(overrides: str) -> str:
-    """A job folder name from Hydra's override_dirname: no path separators, bounded length."""
-    name = overrides.replace("/", "_").replace("\\", "_") or "default"
-    if len(name) > 120:
-        name = f"{name[:100]}-{hashlib.sha256(name.encode()).hexdigest()[:12]}"
-    return name
+    """A job folder name from Hydra's override_dirname: a readable prefix (no path separators, bounded
+    length) plus a short hash of the exact overrides, so two parameter combinations never share a folder."""
+    if not overrides:
+        return "default"
+    readable = re.sub(r"[^A-Za-z0-9=,.+_-]", "_", overrides)[:80]
+    return f"{readable}-{hashlib.sha256(overrides.encode()).hexdigest()[:8]}"
 
 
 def register_resolvers() -> None:
@@ -45,6 +50,9 @@ def config_fingerprint(cfg: DictConfig) -> str:
     assert isinstance(data, dict)
     data.pop("resume", None)
     data.get("logging", {}).pop("progress", None)
+    dataset = data.get("dataset", {})
+    if dataset.get("kind") == "folder" and dataset.get("path"):  # a synthetic recording is determined by its config
+        dataset["files"] = recording_fingerprint(Path(str(dataset["path"])).expanduser())
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -73,23 +81,47 @@ def compose(overrides: Sequence[str] = ()) -> DictConfig:
 def to_dataclass(cls: type[T], node: DictConfig | dict[str, Any] | None, prefix: str, *, ignore: tuple[str, ...] = ()) -> T:
     """Build dataclass `cls` from a mapping; unknown keys and wrong types raise ConfigError."""
     values: Any = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node or {})
+    values = {k: OmegaConf.to_container(v, resolve=True) if isinstance(v, Container) else v for k, v in values.items()}
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     kwargs: dict[str, Any] = {}
     for key, value in values.items():
         if key in ignore:
             continue
+        name = f"{prefix}.{key}" if prefix else str(key)
         if key not in names:
-            raise ConfigError(f"{prefix}.{key}", f"unknown key (known: {', '.join(sorted(names))})")
+            raise ConfigError(name, f"unknown key (known: {', '.join(sorted(names))})")
         hint = hints[key]
         if dataclasses.is_dataclass(hint):
-            kwargs[key] = to_dataclass(hint, value, f"{prefix}.{key}")  # type: ignore[arg-type]
+            require(isinstance(value, dict), name, f"must be a mapping, got {value!r}")
+            kwargs[key] = to_dataclass(hint, value, name)  # type: ignore[arg-type]
         else:
-            kwargs[key] = _coerce(hint, value, f"{prefix}.{key}")
+            kwargs[key] = _coerce(hint, value, name)
     return cls(**kwargs)
 
 
 def _coerce(hint: Any, value: Any, key: str) -> Any:
+    """`value` checked against type `hint`: bools are bools, integers integral, numbers finite, tuples of the right length."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        options = [a for a in args if a is not type(None)]
+        if len(options) == 1:
+            return _coerce(options[0], value, key)
+        for option in options:  # e.g. float | str: the first type the value fits
+            try:
+                return _coerce(option, value, key)
+            except ConfigError:
+                continue
+        raise ConfigError(key, f"must be {' or '.join(_type_name(o) for o in options)}, got {value!r}")
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(key, f"must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
+        require(len(value) == len(args), key, f"must be a list of {len(args)} values, got {list(value)!r}")
+        return tuple(_coerce(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(key, f"must be true or false, got {value!r}")
@@ -101,6 +133,8 @@ def _coerce(hint: Any, value: Any, key: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(key, f"must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(key, f"must be a finite number, got {value!r}")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
@@ -109,3 +143,135 @@ def _coerce(hint: Any, value: Any, key: str) -> Any:
     if isinstance(value, list):
         return tuple(value)
     return value
+
+
+def _type_name(hint: Any) -> str:
+    return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}.get(hint, str(hint))
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSettings:
+    """Top-level knobs of a run."""
+
+    seed: int = 0
+    resume: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetSettings:
+    """The `dataset` group apart from the synthetic world (checked as SyntheticConfig)."""
+
+    kind: str = "synthetic"
+    path: str | None = None
+    cache_dir: str = ""
+    max_frames: int | None = None  # only the first N frames
+    strict: bool = False  # an unreadable frame stops the run instead of being flagged
+
+    def __post_init__(self) -> None:
+        require(self.max_frames is None or self.max_frames >= 1, "dataset.max_frames", f"must be >= 1, got {self.max_frames}")
+
+
+@dataclasses.dataclass(frozen=True)
+class InitSettings:
+    """How the first frame starts (the `localizer` keys outside LocalizerSettings)."""
+
+    init: str = "recording"
+    initial_pose: tuple[float, float, float] | None = None
+    init_perturbation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        choices = ("recording", "groundtruth")
+        require(self.init in choices, "localizer.init", f"must be 'recording' or 'groundtruth', got {self.init!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExtractorSettings:
+    """The `extractor` keys outside the onboard / aerial settings."""
+
+    lane_width: float | None = None
+    scale_frames: int = 10
+    scale: float | str = 1.0  # extractor.onboard.scale: a factor or 'auto'
+
+    def __post_init__(self) -> None:
+        require(self.lane_width is None or self.lane_width > 0, "extractor.lane_width", f"must be > 0, got {self.lane_width}")
+        require(self.scale_frames >= 1, "extractor.scale_frames", f"must be >= 1, got {self.scale_frames}")
+        scale_ok = self.scale == "auto" or (isinstance(self.scale, float) and self.scale > 0)
+        require(scale_ok, "extractor.onboard.scale", f"must be > 0 or 'auto', got {self.scale!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LoggingSettings:
+    """The `logging` group."""
+
+    rerun: bool = True
+    map_image: bool = True
+    jpeg_quality: int = 80
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        require(1 <= self.jpeg_quality <= 100, "logging.jpeg_quality", f"must be within [1, 100], got {self.jpeg_quality}")
+
+
+@dataclasses.dataclass(frozen=True)
+class BackendKnobs:
+    """Every knob any ICP backend takes, with its type (lanebench.registration.make_backend interprets them)."""
+
+    name: str = "custom"
+    max_iterations: int = 50
+    max_correspondence_distance: float = 0.05
+    translation_tolerance: float = 1.0e-4
+    rotation_tolerance: float = 1.0e-4
+    nearest: str = "lookup"
+    cell: float | None = None
+    robust: str = "none"
+    robust_scale: float = 0.02
+    trim_ratio: float = 1.0
+    voxel_size: float | None = None
+    max_points_per_voxel: int = 20
+    kernel: float | None = None
+    threads: int = 1
+    relative_fitness: float = 1.0e-6
+    relative_rmse: float = 1.0e-6
+    registration_type: str = "ICP"
+    num_neighbors: int = 20
+
+
+def validate(cfg: DictConfig) -> None:
+    """Check the types and ranges of every value of a composed run config once, before anything runs.
+
+    Integers must be integral, numbers finite, lists of the right length; the groups that become
+    settings dataclasses later (bev, extractor.onboard/aerial, localizer, metrics) are checked the same
+    way here, so a bad value is one ConfigError naming its key whichever stage would have used it.
+    """
+    from lanebench.camera import BevSpec
+    from lanebench.features.aerial import AerialSettings
+    from lanebench.features.onboard import OnboardSettings
+    from lanebench.localizer import LocalizerSettings
+    from lanebench.metrics import SuccessCriteria
+    from lanebench.world.generate import SyntheticConfig
+
+    init_keys = ("init", "initial_pose", "init_perturbation")
+    to_dataclass(RunSettings, {"seed": cfg.seed, "resume": cfg.resume}, "")
+    to_dataclass(DatasetSettings, cfg.dataset, "dataset", ignore=("world",))
+    if cfg.dataset.get("kind") == "synthetic":
+        try:
+            to_dataclass(SyntheticConfig, cfg.dataset.world, "dataset.world")
+        except ConfigError as exc:  # SyntheticConfig's own range checks name the bare field
+            key = exc.key if exc.key.startswith("dataset.world") else f"dataset.world.{exc.key}"
+            raise ConfigError(key, exc.problem) from None
+    to_dataclass(BevSpec, cfg.bev, "bev")
+    scale = cfg.extractor.onboard.get("scale", 1.0)
+    to_dataclass(ExtractorSettings, {**_plain(cfg.extractor, ("onboard", "aerial")), "scale": scale}, "extractor")
+    to_dataclass(OnboardSettings, cfg.extractor.onboard, "extractor.onboard", ignore=("scale",)).validate()
+    to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial").validate()
+    to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=init_keys).validate()
+    to_dataclass(InitSettings, {k: cfg.localizer.get(k) for k in init_keys if cfg.localizer.get(k) is not None}, "localizer")
+    to_dataclass(BackendKnobs, cfg.backend, "backend")
+    to_dataclass(LoggingSettings, cfg.logging, "logging")
+    to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success").validate()
+
+
+def _plain(node: DictConfig, drop: tuple[str, ...]) -> dict[str, Any]:
+    values = OmegaConf.to_container(node, resolve=True)
+    assert isinstance(values, dict)
+    return {str(k): v for k, v in values.items() if k not in drop}

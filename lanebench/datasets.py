@@ -27,6 +27,12 @@ def synthetic_config(world: DictConfig) -> Any:
 
 def load_dataset(cfg: DictConfig, *, progress: bool = True) -> Recording:
     """The Recording a `dataset` config names, generating (and caching) a synthetic one if asked."""
+    rec = _load(cfg, progress=progress)
+    rec.strict = bool(cfg.get("strict", False))
+    return rec
+
+
+def _load(cfg: DictConfig, *, progress: bool) -> Recording:
     kind = cfg.kind
     if kind == "folder":
         require(bool(cfg.path), "dataset.path", "give the recording folder: dataset=folder dataset.path=/some/recording")

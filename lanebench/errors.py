@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 
@@ -31,3 +32,8 @@ def require(condition: bool, key: str, problem: str) -> None:
     """Raise a ConfigError for `key` unless `condition` holds."""
     if not condition:
         raise ConfigError(key, problem)
+
+
+def warn(message: str) -> None:
+    """A one-line warning on stderr about suspicious input that does not stop the run."""
+    print(f"lanebench: warning: {message}", file=sys.stderr, flush=True)

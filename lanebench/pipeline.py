@@ -11,14 +11,14 @@ import numpy as np
 from omegaconf import DictConfig
 
 from lanebench.camera import BevSpec, BirdsEyeView
-from lanebench.config import compose, to_dataclass
+from lanebench.config import compose, to_dataclass, validate
 from lanebench.datasets import load_dataset
-from lanebench.errors import ConfigError, require
+from lanebench.errors import ConfigError, LanebenchError, RecordingError, require
 from lanebench.features.aerial import AerialFeatures, AerialSettings, extract_aerial
 from lanebench.features.onboard import OnboardExtractor, OnboardSettings, lane_spacing
 from lanebench.localizer import LocalizerSettings, PaperLocalizer
 from lanebench.metrics import SuccessCriteria
-from lanebench.recording import Recording
+from lanebench.recording import MapInfo, Recording
 from lanebench.registration import make_backend
 
 
@@ -82,8 +82,25 @@ def estimate_scale(rec: Recording, extractor: OnboardExtractor, lane_width: floa
     return lane_width / float(np.median(spacings))
 
 
+def no_markings_error(map_bgr: np.ndarray, info: MapInfo, settings: AerialSettings) -> LanebenchError:
+    """Why an aerial map gave no markings: a map.yaml resolution off by a power of ten (markings appear at
+    another scale), else the extractor settings."""
+    for factor in (0.1, 10.0, 0.01, 100.0):
+        other = replace(info, resolution=info.resolution * factor)
+        if len(extract_aerial(map_bgr, other, settings).points):
+            return RecordingError(
+                info.source or info.image,
+                f"resolution {info.resolution:g} m/px looks wrong: no lane markings at that scale in {info.image.name}, "
+                f"but there are at {other.resolution:g} m/px",
+            )
+    return ConfigError(
+        "extractor.aerial", f"no lane markings found in {info.image} at {info.resolution:g} m/px (checked 0.01x to 100x too)"
+    )
+
+
 def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     """Validate the config against the recording and build every stage (one-line errors on bad input)."""
+    validate(cfg)
     rec = load_dataset(cfg.dataset, progress=progress)
     bev = BirdsEyeView(rec.camera, to_dataclass(BevSpec, cfg.bev, "bev"))
     require(bev.valid.mean() > 0.01, "bev", f"the BEV area sees almost no ground through {rec.root}/camera.yaml")
@@ -100,8 +117,10 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     extractor.settings = replace(onboard, scale=float(scale))
 
     map_bgr = rec.map_image()
-    aerial = extract_aerial(map_bgr, rec.map_info, to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"))
-    require(len(aerial.points) > 0, "extractor.aerial", f"no lane markings found in {rec.map_info.image}")
+    aerial_settings = to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial")
+    aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings)
+    if len(aerial.points) == 0:
+        raise no_markings_error(map_bgr, rec.map_info, aerial_settings)
     settings = to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=("init", "initial_pose", "init_perturbation"))
     criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")
     criteria.validate()

@@ -7,7 +7,10 @@ frame images lazily, one at a time, so a long recording never sits in memory.
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
+import re
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,9 +21,23 @@ import numpy as np
 import yaml
 
 from lanebench.camera import Camera, Intrinsics, Mount
-from lanebench.errors import RecordingError
+from lanebench.errors import RecordingError, warn
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+DEFLATE_MAX_RATIO = 1032  # zlib cannot compress more than this: a PNG declaring more pixel bytes is corrupt
+
+
+class _YamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader that also reads YAML 1.2 floats such as `5e-3` and `4.2e2` as numbers
+    (YAML 1.1 needs a dot: hand-written ROS map.yaml files often use the short form)."""
+
+
+_YamlLoader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_YamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
 
 
 @dataclass(frozen=True)
@@ -32,6 +49,7 @@ class MapInfo:
     origin: tuple[float, float]
     height: int
     width: int
+    source: Path | None = None  # the map.yaml this came from
 
     def pixel_to_world(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Integer pixel (col, row) centres to Nx2 world metres."""
@@ -97,13 +115,34 @@ class Recording:
     initial_pose: np.ndarray | None = None
     lane_width: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    strict: bool = False  # try_image raises instead of flagging an unreadable frame (dataset.strict)
 
     def __len__(self) -> int:
         return len(self.frame_paths)
 
     def image(self, i: int) -> np.ndarray:
-        """BGR image of frame i, read from disk now."""
-        return read_image(self.frame_paths[i])
+        """BGR image of frame i, read from disk now; unreadable, truncated or wrongly sized raises RecordingError."""
+        img = read_image(self.frame_paths[i])
+        k = self.camera.intrinsics
+        if img.shape[:2] != (k.height, k.width):
+            raise RecordingError(
+                self.frame_paths[i], f"image is {img.shape[1]}x{img.shape[0]} but camera.yaml says {k.width}x{k.height}"
+            )
+        return img
+
+    def try_image(self, i: int) -> np.ndarray | None:
+        """Frame i, or None with a one-line warning naming the file when it is unreadable (`strict` raises)."""
+        try:
+            return self.image(i)
+        except RecordingError as exc:
+            if self.strict:
+                raise
+            warn(f"{exc} (frame {i} flagged 'unreadable'; dataset.strict=true stops instead)")
+            return None
+
+    def blank_image(self) -> np.ndarray:
+        """A black frame of the camera's size: what an unreadable frame shows in the logs."""
+        return np.zeros((self.camera.intrinsics.height, self.camera.intrinsics.width, 3), np.uint8)
 
     def images(self) -> Iterator[np.ndarray]:
         for i in range(len(self)):
@@ -114,20 +153,45 @@ class Recording:
 
 
 def read_image(path: Path) -> np.ndarray:
-    """Read an image as 3-channel BGR; a missing or unreadable file raises RecordingError."""
+    """Read an image as 3-channel BGR; a missing, truncated or undecodable file raises RecordingError."""
     if not path.is_file():
         raise RecordingError(path, "image file is missing")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    data = path.read_bytes()
+    _check_image_bytes(path, data)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error as exc:
+        raise RecordingError(path, f"cannot decode image ({str(exc).strip().splitlines()[-1]})") from None
     if img is None:
         raise RecordingError(path, "cannot decode image (corrupt or not an image)")
     return img
+
+
+def _check_image_bytes(path: Path, data: bytes) -> None:
+    """Refuse what a decoder would accept with only a warning (truncated JPEG) or choke on (absurd PNG header)."""
+    if data[:2] == b"\xff\xd8" and data.rfind(b"\xff\xd9") < data.rfind(b"\xff\xda"):
+        raise RecordingError(path, "truncated JPEG (no end-of-image marker after its last scan)")
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        width, height = struct.unpack(">II", data[16:24])
+        if width * height > DEFLATE_MAX_RATIO * len(data):
+            raise RecordingError(path, f"PNG header declares {width}x{height} pixels, impossible in a {len(data)}-byte file")
+        if not data.rstrip(b"\x00").endswith(b"IEND\xaeB`\x82"):
+            raise RecordingError(path, "truncated PNG (no IEND chunk at its end)")
+
+
+def _read_text(path: Path) -> str:
+    """A text file's contents (UTF-8, an optional byte-order mark dropped); other encodings raise RecordingError."""
+    try:
+        return path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise RecordingError(path, f"not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise RecordingError(path, "file is missing")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(_read_text(path), Loader=_YamlLoader)  # a SafeLoader subclass
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
@@ -151,9 +215,13 @@ def _number(path: Path, data: dict[str, Any], key: str, *, positive: bool = Fals
 
 
 def _pose3(path: Path, value: Any, key: str) -> np.ndarray:
-    if not isinstance(value, list | tuple) or len(value) != 3 or not all(isinstance(v, int | float) for v in value):
-        raise RecordingError(path, f"'{key}' must be a list of three numbers [x, y, yaw]")
+    if not isinstance(value, list | tuple) or len(value) != 3 or not all(_is_number(v) for v in value):
+        raise RecordingError(path, f"'{key}' must be a list of three finite numbers [x, y, yaw], got {value!r}")
     return np.array(value, dtype=np.float64)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def load_map_info(path: Path) -> MapInfo:
@@ -169,10 +237,8 @@ def load_map_info(path: Path) -> MapInfo:
     image = path.parent / data["image"]
     if not image.is_file():
         raise RecordingError(image, "map image is missing")
-    header = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
-    if header is None:
-        raise RecordingError(image, "cannot decode map image")
-    return MapInfo(image, res, (float(origin[0]), float(origin[1])), int(header.shape[0]), int(header.shape[1]))
+    header = read_image(image)
+    return MapInfo(image, res, (float(origin[0]), float(origin[1])), int(header.shape[0]), int(header.shape[1]), path)
 
 
 def load_camera(path: Path) -> Camera:
@@ -182,8 +248,8 @@ def load_camera(path: Path) -> Camera:
     if width != int(width) or height != int(height):
         raise RecordingError(path, "'width' and 'height' must be whole pixel counts")
     dist = data.get("distortion", [0, 0, 0, 0, 0]) or [0, 0, 0, 0, 0]
-    if not isinstance(dist, list) or not all(isinstance(d, int | float) for d in dist) or len(dist) not in (4, 5, 8):
-        raise RecordingError(path, "'distortion' must be a list of 4, 5 or 8 numbers (OpenCV order)")
+    if not isinstance(dist, list) or not all(_is_number(d) for d in dist) or len(dist) not in (4, 5, 8):
+        raise RecordingError(path, f"'distortion' must be a list of 4, 5 or 8 finite numbers (OpenCV order), got {dist!r}")
     intr = Intrinsics(
         int(width),
         int(height),
@@ -212,8 +278,8 @@ def load_camera(path: Path) -> Camera:
 def _read_csv(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise RecordingError(path, "file is missing")
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
+    with path.open(newline="", encoding="utf-8-sig") as fh:  # -sig: Excel writes a byte-order mark
+        reader = csv.reader(_utf8_lines(path, fh))
         header = next(reader, None)
         if header is None:
             raise RecordingError(path, "empty CSV (a header row is required)")
@@ -237,6 +303,13 @@ def _read_csv(path: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
             rows.append(values)
     arr = np.array(rows, dtype=np.float64).reshape(-1, len(columns))
     return {c: arr[:, k] for k, c in enumerate(columns)}
+
+
+def _utf8_lines(path: Path, lines: Iterator[str]) -> Iterator[str]:
+    try:
+        yield from lines
+    except UnicodeDecodeError as exc:
+        raise RecordingError(path, f"not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
 
 
 def _load_trajectory(path: Path, n_frames: int) -> Trajectory:
@@ -264,7 +337,7 @@ def load_recording(root: Path | str) -> Recording:
     frames_dir = root / index["frames"]
     if not frames_dir.is_dir():
         raise RecordingError(frames_dir, "frames folder is missing")
-    frame_paths = sorted(p for p in frames_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    frame_paths = sorted((p for p in frames_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=natural_key)
     if not frame_paths:
         raise RecordingError(frames_dir, "no .png or .jpg images in the frames folder")
     index_csv = root / index["frame_index"]
@@ -275,19 +348,15 @@ def load_recording(root: Path | str) -> Recording:
         raise RecordingError(index_csv, "'frame' must list 0, 1, 2, ... in order")
     if np.any(np.diff(cols["timestamp"]) < 0):
         raise RecordingError(index_csv, "timestamps must not decrease")
-    first = read_image(frame_paths[0])
-    if first.shape[:2] != (camera.intrinsics.height, camera.intrinsics.width):
-        raise RecordingError(
-            frame_paths[0],
-            f"image is {first.shape[1]}x{first.shape[0]} but camera.yaml says "
-            f"{camera.intrinsics.width}x{camera.intrinsics.height}",
-        )
     gt = _load_trajectory(root / index["groundtruth"], len(frame_paths)) if index.get("groundtruth") else None
     odom = _load_trajectory(root / index["odometry"], len(frame_paths)) if index.get("odometry") else None
+    for name, traj in (("groundtruth", gt), ("odometry", odom)):
+        if traj is not None:
+            check_trajectory(root / index[name], traj, cols["timestamp"])
     initial = _pose3(index_path, index["initial_pose"], "initial_pose") if index.get("initial_pose") is not None else None
     lane_width = _number(index_path, index, "lane_width", positive=True) if index.get("lane_width") is not None else None
     known = {"name", "map", "camera", "frames", "frame_index", "groundtruth", "odometry", "initial_pose", "lane_width"}
-    return Recording(
+    rec = Recording(
         root=root,
         name=str(index.get("name", root.name)),
         map_info=map_info,
@@ -300,6 +369,50 @@ def load_recording(root: Path | str) -> Recording:
         lane_width=lane_width,
         extra={k: v for k, v in index.items() if k not in known},
     )
+    rec.image(0)  # frame 0 must be readable and match camera.yaml (a mismatch there means camera.yaml is wrong)
+    return rec
+
+
+def natural_key(path: Path) -> tuple[Any, ...]:
+    """Sort key that orders the numbers inside names numerically (0.png, 2.png, 10.png), then by text."""
+    parts = re.split(r"(\d+)", path.name)
+    return (tuple(int(p) if p.isdigit() else p.lower() for p in parts), path.name)
+
+
+def check_trajectory(path: Path, traj: Trajectory, frame_times: np.ndarray) -> None:
+    """Warn (naming the file) about a trajectory whose yaw looks like degrees or whose timestamps disagree with frames.csv."""
+    yaw = traj.yaw
+    jumps = np.abs(np.diff(yaw))
+    turns = float(np.mean(np.abs(yaw) > 2 * np.pi)) if len(yaw) else 0.0
+    smooth_from_start = len(yaw) > 0 and abs(yaw[0]) <= 2 * np.pi and (not len(jumps) or jumps.max() < 0.5)
+    if (jumps.size and jumps.max() > 2 * np.pi + 1.0) or (turns > 0.25 and not smooth_from_start):
+        warn(
+            f"{path}: yaw looks like degrees (|yaw| > 2 pi on {turns:.0%} of rows, largest jump {jumps.max(initial=0):.1f}); "
+            "lanebench reads radians"
+        )
+    if len(frame_times) > 1:
+        period = float(np.median(np.diff(frame_times)))
+        worst = float(np.max(np.abs(traj.timestamp - frame_times)))
+        if period > 0 and worst > period / 2:
+            warn(f"{path}: timestamps differ from frames.csv by up to {worst:.3f} s (more than half a frame period)")
+
+
+def recording_fingerprint(root: Path) -> str:
+    """Cheap digest of a recording folder's data: contents of its small index files, size and mtime of every image.
+
+    Part of a run's resume key, so that editing groundtruth.csv or replacing a frame reruns the job.
+    """
+    digest = hashlib.sha256()
+    if not root.is_dir():
+        return "missing"
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        stat = path.stat()
+        digest.update(f"{path.relative_to(root)}\0{stat.st_size}\0".encode())
+        if path.suffix.lower() in (".yaml", ".yml", ".csv"):
+            digest.update(path.read_bytes())
+        else:
+            digest.update(str(stat.st_mtime_ns).encode())
+    return digest.hexdigest()[:16]
 
 
 # ---------------------------------------------------------------- writing

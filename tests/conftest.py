@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 
 from tests.handmade import write_handmade_recording
+
+if "LANEBENCH_CACHE" not in os.environ:  # never fill the user's ~/.cache/lanebench from tests (subprocesses inherit this)
+    os.environ["LANEBENCH_CACHE"] = tempfile.mkdtemp(prefix="lanebench-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["LANEBENCH_CACHE"], True)
 
 
 @pytest.fixture(scope="session")

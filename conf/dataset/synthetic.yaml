@@ -3,6 +3,7 @@
 kind: synthetic
 cache_dir: ${oc.env:LANEBENCH_CACHE,'~/.cache/lanebench'}  # generated recordings live here
 max_frames: null  # process only the first N frames (null = all)
+strict: false     # false: an unreadable frame is flagged "unreadable" and the run goes on | true: it stops the run
 world:
   name: ''
   seed: ${seed}  # from the top-level seed

@@ -21,7 +21,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-_REMAP_LIMIT = 32000  # cv2.remap reads source pixels through 16-bit coordinates
+_REMAP_LIMIT = 32000  # cv2.remap addresses its source table and its query maps with 16-bit rows / columns
+_REMAP_COLUMNS = 16384  # queries go through remap as rows of this many points, at most _REMAP_LIMIT rows per call
 
 
 @contextmanager
@@ -121,12 +122,29 @@ class GridLookup:
     def nearest_local(self, p: np.ndarray) -> np.ndarray:
         h, w = self._labels.shape
         if max(h, w) < _REMAP_LIMIT:
-            coords = p.view(np.float32).reshape(*p.shape, 2)
-            out = cv2.remap(self._table, coords, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
-            return out.view(np.complex64).reshape(p.shape)
+            return self._remap(np.ascontiguousarray(p, dtype=np.complex64))
         col = np.clip(np.rint(p.real), 0, w - 1).astype(np.int64)
         row = np.clip(np.rint(p.imag), 0, h - 1).astype(np.int64)
         return self._table.view(np.complex64).reshape(h, w).take(row * w + col)
+
+    def _remap(self, p: np.ndarray) -> np.ndarray:
+        """Table lookup of complex64 points by cv2.remap, in chunks small enough for its 16-bit query maps."""
+        if p.ndim == 2 and max(p.shape) < _REMAP_LIMIT:  # the common case (K starts x N points): one call, no copy
+            return self._remap_block(p)
+        flat = p.reshape(-1)
+        cols = min(_REMAP_COLUMNS, max(flat.size, 1))
+        rows = -(-flat.size // cols)
+        grid = np.zeros(rows * cols, np.complex64)
+        grid[: flat.size] = flat
+        grid = grid.reshape(rows, cols)
+        out = np.concatenate([self._remap_block(grid[r : r + _REMAP_LIMIT - 1]) for r in range(0, rows, _REMAP_LIMIT - 1)])
+        return out.reshape(-1)[: flat.size].reshape(p.shape)
+
+    def _remap_block(self, block: np.ndarray) -> np.ndarray:
+        """One cv2.remap of a 2-D complex64 block whose sides are both under _REMAP_LIMIT."""
+        coords = block.view(np.float32).reshape(*block.shape, 2)
+        out = cv2.remap(self._table, coords, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        return out.view(np.complex64).reshape(block.shape)
 
 
 @dataclass
