@@ -15,10 +15,12 @@ import shutil
 import sys
 import traceback
 from pathlib import Path
-
-from omegaconf import DictConfig
+from typing import TYPE_CHECKING
 
 from lanebench.errors import LanebenchError
+
+if TYPE_CHECKING:  # heavy imports happen inside main(), where Ctrl-C is handled
+    from omegaconf import DictConfig
 
 # For hydra/launcher=ray(_local): keep a local Ray on loopback and send no usage statistics.
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
@@ -41,7 +43,7 @@ def _main(cfg: DictConfig) -> float | None:
         fingerprint = config_fingerprint(cfg)
         finished = completed_summary(out_dir, fingerprint) if cfg.resume is True else None
         if finished is not None:
-            print(f"lanebench: {out_dir}: already complete for this config and data, skipped (resume=false reruns it)")
+            print(f"lanebench: {out_dir}: already complete for this config, skipped (same data; resume=false reruns it)")
             return finished.get("ate_m")
         (out_dir / "error.json").unlink(missing_ok=True)
         result = run(cfg, out_dir, fingerprint=fingerprint)
@@ -85,9 +87,12 @@ def _remove_if_unstarted(out_dir: Path) -> None:
     if not out_dir.is_dir() or any(p.name != ".hydra" for p in out_dir.iterdir()):
         return
     shutil.rmtree(out_dir / ".hydra", ignore_errors=True)
-    out_dir.rmdir()
     cwd = Path.cwd().resolve()
-    folder = out_dir.resolve().parent
+    folder = out_dir.resolve()
+    if folder == cwd or folder in cwd.parents:
+        return
+    folder.rmdir()
+    folder = folder.parent
     while cwd in folder.parents and not any(folder.iterdir()):  # the outputs/<date> folders it created under cwd
         folder.rmdir()
         folder = folder.parent

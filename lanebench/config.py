@@ -30,11 +30,11 @@ def config_dir() -> str:
 
 
 def safe_dirname(overrides: str) -> str:
-    """A job folder name from Hydra's override_dirname: a readable prefix (no path separators, bounded
-    length) plus a short hash of the exact overrides, so two parameter combinations never share a folder."""
+    """A job folder name from Hydra's override_dirname: a readable prefix (paths cut to their last part, no
+    separators, bounded length) plus a short hash of the exact overrides, so no two combinations share a folder."""
     if not overrides:
         return "default"
-    readable = re.sub(r"[^A-Za-z0-9=,.+_-]", "_", overrides)[:80]
+    readable = re.sub(r"[^A-Za-z0-9=,.+_-]", "_", re.sub(r"=[^,=]*/([^,/=]*)", r"=\1", overrides))[:120]
     return f"{readable}-{hashlib.sha256(overrides.encode()).hexdigest()[:8]}"
 
 

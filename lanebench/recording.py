@@ -384,8 +384,8 @@ def check_trajectory(path: Path, traj: Trajectory, frame_times: np.ndarray) -> N
     yaw = traj.yaw
     jumps = np.abs(np.diff(yaw))
     turns = float(np.mean(np.abs(yaw) > 2 * np.pi)) if len(yaw) else 0.0
-    smooth_from_start = len(yaw) > 0 and abs(yaw[0]) <= 2 * np.pi and (not len(jumps) or jumps.max() < 0.5)
-    if (jumps.size and jumps.max() > 2 * np.pi + 1.0) or (turns > 0.25 and not smooth_from_start):
+    looks_wrong = bool(jumps.size and jumps.max() > 2 * np.pi + 1.0) or turns > 0.25
+    if looks_wrong and not _follows_travel(traj, yaw):
         warn(
             f"{path}: yaw looks like degrees (|yaw| > 2 pi on {turns:.0%} of rows, largest jump {jumps.max(initial=0):.1f}); "
             "lanebench reads radians"
@@ -395,6 +395,18 @@ def check_trajectory(path: Path, traj: Trajectory, frame_times: np.ndarray) -> N
         worst = float(np.max(np.abs(traj.timestamp - frame_times)))
         if period > 0 and worst > period / 2:
             warn(f"{path}: timestamps differ from frames.csv by up to {worst:.3f} s (more than half a frame period)")
+
+
+def _follows_travel(traj: Trajectory, yaw: np.ndarray) -> bool:
+    """Whether yaw (radians, wrapped or not) points along the direction the positions move, on most steps."""
+    dx, dy = np.diff(traj.x), np.diff(traj.y)
+    moving = np.hypot(dx, dy) > 0
+    if moving.sum() < 3:
+        return False
+    wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    mid = yaw[:-1] + wrap(np.diff(yaw)) / 2  # heading halfway between two poses = direction of the chord on an arc
+    error = np.abs(wrap(mid - np.arctan2(dy, dx)))[moving]
+    return float(np.median(error)) < 0.35  # 20 degrees: wander and noise, not a unit mix-up
 
 
 def recording_fingerprint(root: Path) -> str:
