@@ -102,7 +102,7 @@ def test_default_and_sweep_configs_validate() -> None:
 
 
 def test_nan_initial_pose_is_one_line_and_leaves_nothing(rec: Path, tmp_path: Path) -> None:
-    out = lanebench("dataset=folder", f"dataset.path={rec}", "localizer.initial_pose=[.nan,0,0]", *QUIET, cwd=tmp_path)
+    out = lanebench("dataset=folder", f"dataset.path={rec}", "localizer.initial_pose=[nan,0,0]", *QUIET, cwd=tmp_path)
     assert out.returncode == 2 and len(error_lines(out)) == 1 and "localizer.initial_pose" in out.stderr
     assert not (tmp_path / "outputs").exists()  # a run rejected before it started leaves no folder behind
 
