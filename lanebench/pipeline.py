@@ -74,7 +74,10 @@ def estimate_scale(rec: Recording, extractor: OnboardExtractor, lane_width: floa
     x_probe = spec.x_min + 0.3 * (spec.x_max - spec.x_min)
     spacings = []
     for i in range(min(frames, len(rec))):
-        sp = lane_spacing(extractor.extract(rec.image(i)).fits, x_probe)
+        image = rec.try_image(i)  # an unreadable frame is skipped here too (warned; dataset.strict=true raises)
+        if image is None:
+            continue
+        sp = lane_spacing(extractor.extract(image).fits, x_probe)
         if sp is not None and sp > 0:
             spacings.append(sp)
     if not spacings:
