@@ -47,7 +47,7 @@ world:
   shot_noise: 0.35
   blur_sigma: 0.7
   vignetting: 0.25
-  frame_format: jpg
+  frame_format: jpg  # jpg | png (lossless, about 6x larger)
   frame_jpeg_quality: 95
   speed: 0.5
   fps: 30.0
