@@ -3,6 +3,7 @@
 kind: synthetic
 cache_dir: ${oc.env:LANEBENCH_CACHE,'~/.cache/lanebench'}  # generated recordings live here
 max_frames: null  # process only the first N frames (null = all)
+strict: false     # false: an unreadable frame is flagged "unreadable" and the run goes on | true: it stops the run
 world:
   name: ''
   seed: ${seed}  # from the top-level seed
@@ -46,7 +47,7 @@ world:
   shot_noise: 0.35
   blur_sigma: 0.7
   vignetting: 0.25
-  frame_format: jpg
+  frame_format: jpg  # jpg | png (lossless, about 6x larger)
   frame_jpeg_quality: 95
   speed: 0.5
   fps: 30.0
