@@ -99,8 +99,10 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     require(isinstance(scale, int | float) and scale > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {scale!r}")
     extractor.settings = replace(onboard, scale=float(scale))
 
-    map_bgr = rec.map_image()
-    aerial = extract_aerial(map_bgr, rec.map_info, to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"))
+    map_bgr, map_valid = rec.map_layers()
+    aerial = extract_aerial(
+        map_bgr, rec.map_info, to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"), map_valid
+    )
     require(len(aerial.points) > 0, "extractor.aerial", f"no lane markings found in {rec.map_info.image}")
     settings = to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=("init", "initial_pose", "init_perturbation"))
     criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import math
+import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +19,9 @@ import numpy as np
 import yaml
 
 from lanebench.camera import Camera, Intrinsics, Mount
+from lanebench.camera_files import camera_fields
 from lanebench.errors import RecordingError
+from lanebench.geotiff import is_tiff, map_placement, read_map
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -110,7 +113,13 @@ class Recording:
             yield self.image(i)
 
     def map_image(self) -> np.ndarray:
-        return read_image(self.map_info.image)
+        return self.map_layers()[0]
+
+    def map_layers(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """(BGR aerial map, mask of the pixels that show the ground, None when all do: GeoTIFF alpha / nodata)."""
+        if is_tiff(self.map_info.image):
+            return read_map(self.map_info.image)
+        return read_image(self.map_info.image), None
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -156,8 +165,21 @@ def _pose3(path: Path, value: Any, key: str) -> np.ndarray:
     return np.array(value, dtype=np.float64)
 
 
+def _tiff_map_info(path: Path, data: dict[str, Any]) -> MapInfo:
+    """A (Geo)TIFF map: resolution and origin from its geotransform, map.yaml's checked against them."""
+    res = _number(path, data, "resolution", positive=True) if "resolution" in data else None
+    org = _pose3(path, data["origin"], "origin") if "origin" in data else None
+    if org is not None and abs(org[2]) > 1e-9:
+        raise RecordingError(path, f"origin yaw must be 0, got {org[2]}")
+    origin = None if org is None else (float(org[0]), float(org[1]))
+    image = path.parent / data["image"]
+    return MapInfo(image, *map_placement(path, image, res, origin, data.get("crs_offset")))
+
+
 def load_map_info(path: Path) -> MapInfo:
     data = _read_yaml(path)
+    if isinstance(data.get("image"), str) and is_tiff(data["image"]):
+        return _tiff_map_info(path, data)
     res = _number(path, data, "resolution", positive=True)
     if "origin" not in data:
         raise RecordingError(path, "missing key 'origin'")
@@ -175,8 +197,9 @@ def load_map_info(path: Path) -> MapInfo:
     return MapInfo(image, res, (float(origin[0]), float(origin[1])), int(header.shape[0]), int(header.shape[1]))
 
 
-def load_camera(path: Path) -> Camera:
-    data = _read_yaml(path)
+def load_camera(path: Path, mount: dict[str, float] | None = None) -> Camera:
+    """camera.yaml (lanebench layout or ROS camera_info + mount); `mount` keys override the file's."""
+    data = camera_fields(path, _read_yaml(path), mount)
     width = _number(path, data, "width", positive=True)
     height = _number(path, data, "height", positive=True)
     if width != int(width) or height != int(height):
@@ -328,13 +351,20 @@ def write_camera_yaml(path: Path, camera: Camera) -> None:
     path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
+def copy_map(map_yaml: Path, root: Path) -> None:
+    """Copy a (validated) map.yaml and its image into a recording folder as root/map.yaml + the image's name."""
+    info = load_map_info(map_yaml)
+    shutil.copyfile(info.image, root / info.image.name)
+    (root / "map.yaml").write_text(yaml.safe_dump({**_read_yaml(map_yaml), "image": info.image.name}, sort_keys=False))
+
+
 def write_recording(
     root: Path,
     *,
     name: str,
-    map_image: np.ndarray,
-    resolution: float,
-    origin: tuple[float, float],
+    map_image: np.ndarray | Path,
+    resolution: float | None = None,
+    origin: tuple[float, float] | None = None,
     camera: Camera,
     frames: Iterator[np.ndarray] | list[np.ndarray],
     timestamps: np.ndarray,
@@ -349,16 +379,21 @@ def write_recording(
     """Write a recording folder in the shared format; frames may be a generator (streamed).
 
     `frame_format` is 'png' (lossless) or 'jpg' (about 6x smaller for noisy camera frames).
+    `map_image` is the aerial image (with `resolution` and `origin`) or a map.yaml to copy in with its image.
     """
     if frame_format not in ("png", "jpg"):
         raise ValueError(f"frame_format must be 'png' or 'jpg', got {frame_format!r}")
     params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if frame_format == "jpg" else []
     root.mkdir(parents=True, exist_ok=True)
     (root / "frames").mkdir(exist_ok=True)
-    cv2.imwrite(str(root / "map.png"), map_image)
-    (root / "map.yaml").write_text(
-        yaml.safe_dump({"image": "map.png", "resolution": float(resolution), "origin": [float(origin[0]), float(origin[1]), 0.0]})
-    )
+    if isinstance(map_image, Path):
+        copy_map(map_image, root)
+    else:
+        if resolution is None or origin is None:
+            raise ValueError("a map image needs its resolution and origin")
+        cv2.imwrite(str(root / "map.png"), map_image)
+        placement = {"resolution": float(resolution), "origin": [float(origin[0]), float(origin[1]), 0.0]}
+        (root / "map.yaml").write_text(yaml.safe_dump({"image": "map.png", **placement}))
     write_camera_yaml(root / "camera.yaml", camera)
     n = 0
     for i, img in enumerate(frames):

@@ -80,12 +80,18 @@ def glare_mask(background: np.ndarray, resolution: float, cfg: AerialSettings) -
     return bright
 
 
-def extract_aerial(map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings) -> AerialFeatures:
-    """Marking cloud of an aerial orthomosaic."""
+def extract_aerial(map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, valid: np.ndarray | None = None) -> AerialFeatures:
+    """Marking cloud of an aerial orthomosaic; pixels outside `valid` (GeoTIFF nodata / alpha) are unknown."""
     cfg.validate()
     res = info.resolution
-    mask, background = white_marking_mask(map_bgr, np.ones(map_bgr.shape[:2], bool), res, cfg.segmentation)
+    inside = np.ones(map_bgr.shape[:2], bool) if valid is None else valid
+    if valid is not None:  # the map's edge is no marking: keep markings one background disc away from it
+        k = 2 * round(2 * cfg.segmentation.max_line_width / res) + 1
+        inside = cv2.erode(valid.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+    mask, background = white_marking_mask(map_bgr, inside, res, cfg.segmentation)
     glare = glare_mask(background, res, cfg)
+    if valid is not None:
+        glare = np.where(valid, glare, 255).astype(np.uint8)
     mask[glare > 0] = 0
     mask = remove_wide_strokes(mask, cfg.segmentation.max_line_width / res)
     mask = remove_small_clusters(mask, int(cfg.segmentation.min_cluster_area / res**2))

@@ -1,0 +1,1 @@
+"""Turn data as users record it (ROS bags) into the recording-folder format, and back."""
