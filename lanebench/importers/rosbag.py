@@ -55,8 +55,8 @@ class ImportOptions:
     mount: dict[str, float] | None = None
     name: str | None = None
     lane_width: float | None = None
-    initial_pose: tuple[float, float, float] | None = None
-    crs_offset: tuple[float, float] | None = None
+    initial_pose: tuple[float, ...] | None = None
+    crs_offset: tuple[float, ...] | None = None
     frame_format: str = "png"
 
 

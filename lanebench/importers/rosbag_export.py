@@ -96,7 +96,9 @@ class _Messages:
         p = self._pose(pose)
         tr = self.t["geometry_msgs/msg/Vector3"](x=p.position.x, y=p.position.y, z=0.0)
         return self.t["geometry_msgs/msg/TransformStamped"](
-            header=header, child_frame_id=child, transform=self.t["geometry_msgs/msg/Transform"](translation=tr, rotation=p.orientation)
+            header=header,
+            child_frame_id=child,
+            transform=self.t["geometry_msgs/msg/Transform"](translation=tr, rotation=p.orientation),
         )
 
     def pose(self, kind: str, header: Any, child: str, pose: np.ndarray) -> Any:
@@ -156,8 +158,10 @@ def write_bag(
             write("image", m.compressed(cam, rec.frame_paths[i]) if compressed else m.image(cam, rec.image(i)))
             write("info", m.camera_info(cam, rec))
             if rec.groundtruth is not None:
-                write("gt", m.pose(groundtruth_as, m.header(ns, topics.world_frame, i), topics.vehicle_frame, rec.groundtruth.pose(i)))
+                write(
+                    "gt",
+                    m.pose(groundtruth_as, m.header(ns, topics.world_frame, i), topics.vehicle_frame, rec.groundtruth.pose(i)),
+                )
             if rec.odometry is not None:
                 write("odom", m.pose("odometry", m.header(ns, "odom", i), topics.vehicle_frame, rec.odometry.pose(i)))
     return path
-
