@@ -70,7 +70,7 @@ def find_corners(grey: np.ndarray, pattern: tuple[int, int]) -> np.ndarray | Non
     spacing = min(np.linalg.norm(np.diff(grid, axis=1), axis=2).min(), np.linalg.norm(np.diff(grid, axis=0), axis=2).min())
     half = int(np.clip(spacing / 2 - 1, 2, 11))  # the search window must not reach the neighbouring corners
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 1e-3)
-    return cv2.cornerSubPix(grey, corners, (half, half), (-1, -1), criteria)
+    return cv2.cornerSubPix(grey, corners, (half, half), (-1, -1), criteria).reshape(-1, 1, 2)
 
 
 def calibrate(paths: list[Path], pattern: tuple[int, int], square: float) -> Calibration:
@@ -111,6 +111,6 @@ def calibrate(paths: list[Path], pattern: tuple[int, int], square: float) -> Cal
     per_image = []
     for o, i, r, t in zip(obj, img, rvecs, tvecs, strict=True):
         proj, _ = cv2.projectPoints(o, r, t, k, dist)
-        per_image.append(float(np.sqrt(np.mean(np.sum((proj - i) ** 2, axis=2)))))
+        per_image.append(float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - i.reshape(-1, 2)) ** 2, axis=1)))))
     intr = Intrinsics(w, h, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), tuple(float(d) for d in dist.ravel()))
     return Calibration(intr, float(rms), used, per_image, missing, other)

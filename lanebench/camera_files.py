@@ -135,4 +135,5 @@ def camera_info_yaml(intr: Intrinsics, mount: Mount | dict[str, Any], camera_nam
         "# mount: the camera's optical centre in the vehicle frame (x forward, y left, z up; metres) and its\n"
         "# angles (pitch_deg > 0 tilts down, yaw_deg > 0 turns left, roll_deg > 0 clockwise from behind)\n"
     )
-    return head + yaml.safe_dump(data, sort_keys=False) + mount_doc + yaml.safe_dump({"mount": m}, sort_keys=False)
+    body = yaml.safe_dump(data, sort_keys=False, default_flow_style=None)  # matrices inline, as ROS writes them
+    return head + body + mount_doc + yaml.safe_dump({"mount": m}, sort_keys=False)

@@ -1,22 +1,27 @@
 """Real camera, real road: the pinhole model, lens distortion, BEV and lane extraction on the
 Udacity CarND images in ../shared/data (skipped where that folder is absent).
 
-The camera is calibrated from its chessboard photos; its mount comes from the straight-road
+The camera is calibrated from its chessboard photos by `lanebench-calibrate` (camera.yaml, loaded
+with load_camera and the mount given as `--mount` would give it); its mount comes from the straight-road
 frames (the ego-lane lines' vanishing point gives pitch and yaw, their 3.7 m spacing at the
 bottom row gives the height). Then, in the BEV, the two ego-lane lines must come out parallel,
 straight and a lane width apart: a check of the geometry on data lanebench did not make."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from lanebench.camera import BevSpec, BirdsEyeView, Camera, Intrinsics, Mount
+from lanebench.camera import BevSpec, BirdsEyeView, Camera
+from lanebench.commands import calibrate_main
 from lanebench.features.onboard import OnboardExtractor, OnboardSettings, PolyFitSettings
 from lanebench.features.segment import WhiteSegmentation
+from lanebench.recording import load_camera
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "udacity-carnd"
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real images not found at {DATA}")
@@ -27,20 +32,27 @@ LEFT, RIGHT = ((203.0, 720.0), (585.0, 460.0)), ((1127.0, 720.0), (695.0, 460.0)
 
 
 @pytest.fixture(scope="module")
-def camera() -> Camera:
-    pattern = np.zeros((6 * 9, 3), np.float32)
-    pattern[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2)
-    obj, img = [], []
-    for f in sorted((DATA / "camera_cal").glob("*.jpg")):
-        grey = cv2.resize(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), (1280, 720))
-        ok, corners = cv2.findChessboardCorners(grey, (9, 6))
-        if ok:
-            obj.append(pattern)
-            img.append(corners)
-    assert len(obj) >= 10, "too few chessboards found"
-    rms, k, dist, _, _ = cv2.calibrateCamera(obj, img, (1280, 720), None, None)
-    assert rms < 2.0
-    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+def camera_yaml(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """camera.yaml from `lanebench-calibrate` on the chessboard photos, and what it printed."""
+    out = tmp_path_factory.mktemp("udacity") / "camera.yaml"
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):  # the square size is unknown; intrinsics do not depend on it
+        calibrate_main([str(DATA / "camera_cal"), "--pattern", "9x6", "--square", "0.025", "--out", str(out)])
+    return out, buffer.getvalue()
+
+
+def test_chessboards_calibrate_below_one_pixel(camera_yaml: tuple[Path, str]) -> None:
+    printed = camera_yaml[1]
+    found = int(printed.split(" chessboard photos")[0].split()[-1])
+    assert found >= 10, printed
+    assert float(printed.split("reprojection RMS ")[1].split(" px")[0]) < 1.0, printed
+
+
+@pytest.fixture(scope="module")
+def camera(camera_yaml: tuple[Path, str]) -> Camera:
+    """The calibrated camera with its mount from the straight-road frames, loaded as `--mount` would give it."""
+    k = load_camera(camera_yaml[0], {"z": 1.0, "pitch_deg": 0.0}).intrinsics  # intrinsics only: the mount follows
+    fx, fy, cx, cy = k.fx, k.fy, k.cx, k.cy
     vp = np.cross(np.cross([*LEFT[0], 1.0], [*LEFT[1], 1.0]), np.cross([*RIGHT[0], 1.0], [*RIGHT[1], 1.0]))
     vp = vp[:2] / vp[2]
     pitch = np.arctan((cy - vp[1]) / fy)  # positive = tilted down
@@ -48,8 +60,8 @@ def camera() -> Camera:
     depression = pitch + np.arctan((LEFT[0][1] - cy) / fy)
     depth = fx * LANE / (RIGHT[0][0] - LEFT[0][0])
     height = depth / (np.cos(pitch) / np.tan(depression) + np.sin(pitch))
-    mount = Mount(0.0, 0.0, float(height), float(np.degrees(pitch)), float(np.degrees(yaw)), 0.0)
-    return Camera(Intrinsics(1280, 720, fx, fy, cx, cy, tuple(float(d) for d in dist.ravel())), mount)
+    mount = {"x": 0.0, "y": 0.0, "z": float(height), "pitch_deg": float(np.degrees(pitch)), "yaw_deg": float(np.degrees(yaw))}
+    return load_camera(camera_yaml[0], mount)
 
 
 def extractor(camera: Camera, max_saturation: float) -> OnboardExtractor:
