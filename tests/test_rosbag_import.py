@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.rosbag2 import Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -149,3 +150,18 @@ def test_input_errors_are_one_line_naming_bag_or_topic(
     assert len(lines) == 1 and lines[0].startswith("lanebench-import: error:") and str(bag) in lines[0], stderr
     assert says in lines[0], lines[0]
     assert "Traceback" not in stderr
+
+
+def test_a_bare_geotiff_is_a_map(handmade_recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tests.test_geotiff import as_geotiff_recording
+
+    geo = load_recording(as_geotiff_recording(handmade_recording, tmp_path / "geo"))
+    offset = yaml.safe_load((geo.root / "map.yaml").read_text())["crs_offset"]
+    rec = load_recording(handmade_recording)
+    bag = write_bag(rec, bag_path(tmp_path, "mcap"), "mcap")
+    args = [str(bag), str(tmp_path / "o"), "--image-topic", TOPICS.image, "--camera", str(rec.root / "camera.yaml")]
+    code, _, stderr = run_import([*args, "--map", str(geo.map_info.image), "--crs-offset", ",".join(map(repr, offset))], capsys)
+    assert code == 0, stderr
+    back = load_recording(tmp_path / "o")
+    assert back.map_info.image.name == "ortho.tif" and back.map_info.origin == pytest.approx(rec.map_info.origin, abs=1e-9)
+    assert sorted(p.name for p in back.root.iterdir() if p.name.startswith(".")) == []
