@@ -50,6 +50,9 @@ def _import_parser() -> argparse.ArgumentParser:
     p.add_argument("--odom-frame", help="child frame to follow when --odom-topic is a tf topic")
     p.add_argument("--groundtruth-topic", help="ground truth: nav_msgs/Odometry, PoseStamped, TransformStamped or tf")
     p.add_argument("--groundtruth-frame", help="child frame to follow when --groundtruth-topic is a tf topic")
+    p.add_argument(
+        "--groundtruth-in-crs", action="store_true", help="ground truth is in the GeoTIFF map's CRS (e.g. UTM from RTK GNSS)"
+    )
     cam = p.add_mutually_exclusive_group(required=True)
     cam.add_argument("--camera", type=Path, help="camera.yaml (lanebench layout or ROS camera_info YAML with a mount block)")
     cam.add_argument("--camera-info-topic", help="sensor_msgs/CameraInfo topic for the intrinsics (then --mount is needed)")
@@ -74,6 +77,7 @@ def _do_import(args: argparse.Namespace) -> None:
         odom_frame=args.odom_frame,
         groundtruth_topic=args.groundtruth_topic,
         groundtruth_frame=args.groundtruth_frame,
+        groundtruth_in_crs=args.groundtruth_in_crs,
         camera_info_topic=args.camera_info_topic,
         camera_file=args.camera,
         mount=parse_mount(args.mount) if args.mount else None,

@@ -12,13 +12,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 import tifffile
 
 from lanebench.errors import RecordingError
+
+if TYPE_CHECKING:
+    from lanebench.recording import MapInfo
 
 TIFF_SUFFIXES = (".tif", ".tiff")
 _PIXEL_SCALE, _TIEPOINT, _TRANSFORMATION, _GEOKEYS, _GDAL_NODATA = 33550, 33922, 34264, 34735, 42113
@@ -196,6 +199,14 @@ def read_map(path: Path, window: tuple[int, int, int, int] | None = None) -> tup
     lay = layout(path)
     row, col, rows, cols = window if window is not None else (0, 0, lay.height, lay.width)
     return to_bgr_and_valid(read_window(path, row, col, rows, cols), lay)
+
+
+def crs_offset_of(info: MapInfo) -> tuple[float, float]:
+    """(E, N) with world = CRS - (E, N) for a MapInfo on a GeoTIFF; a map without georeference has none."""
+    geo = georeference(info.image) if is_tiff(info.image) else None
+    if geo is None:
+        raise RecordingError(info.image, "the map is not a georeferenced GeoTIFF, so it has no CRS to convert from")
+    return geo.lower_left[0] - info.origin[0], geo.lower_left[1] - info.origin[1]
 
 
 def map_placement(

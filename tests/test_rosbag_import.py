@@ -3,6 +3,7 @@ hand-made recording import back into the same recording, and every input error i
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from rosbags.typesys import Stores, get_typestore
 from lanebench.commands import import_main
 from lanebench.importers.rosbag import ImportReport, PoseStream, _keep_frames
 from lanebench.importers.rosbag_export import BagTopics, write_bag
-from lanebench.recording import Recording, load_recording
+from lanebench.recording import Recording, Trajectory, load_recording
 from tests.handmade import MOUNT
 from tests.test_experiments import experiment
 
@@ -152,16 +153,23 @@ def test_input_errors_are_one_line_naming_bag_or_topic(
     assert "Traceback" not in stderr
 
 
-def test_a_bare_geotiff_is_a_map(handmade_recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_bare_geotiff_is_a_map_and_crs_ground_truth_is_shifted(
+    handmade_recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from tests.test_geotiff import as_geotiff_recording
 
     geo = load_recording(as_geotiff_recording(handmade_recording, tmp_path / "geo"))
     offset = yaml.safe_load((geo.root / "map.yaml").read_text())["crs_offset"]
     rec = load_recording(handmade_recording)
-    bag = write_bag(rec, bag_path(tmp_path, "mcap"), "mcap")
+    gt = rec.groundtruth
+    in_utm = replace(rec, groundtruth=Trajectory(gt.frame, gt.timestamp, gt.x + offset[0], gt.y + offset[1], gt.yaw))
+    bag = write_bag(in_utm, bag_path(tmp_path, "mcap"), "mcap")  # ground truth as an RTK receiver gives it, in UTM
     args = [str(bag), str(tmp_path / "o"), "--image-topic", TOPICS.image, "--camera", str(rec.root / "camera.yaml")]
-    code, _, stderr = run_import([*args, "--map", str(geo.map_info.image), "--crs-offset", ",".join(map(repr, offset))], capsys)
+    args += ["--map", str(geo.map_info.image), "--crs-offset", ",".join(map(repr, offset))]
+    code, stdout, stderr = run_import([*args, "--groundtruth-topic", TOPICS.groundtruth, "--groundtruth-in-crs"], capsys)
     assert code == 0, stderr
+    assert "shifted from the map's CRS to the world frame" in stdout
     back = load_recording(tmp_path / "o")
     assert back.map_info.image.name == "ortho.tif" and back.map_info.origin == pytest.approx(rec.map_info.origin, abs=1e-9)
-    assert sorted(p.name for p in back.root.iterdir() if p.name.startswith(".")) == []
+    np.testing.assert_allclose(back.groundtruth.poses, rec.groundtruth.poses, atol=2e-6)  # csv keeps micrometres
+    assert [p.name for p in back.root.iterdir() if p.name.startswith(".")] == []

@@ -22,7 +22,7 @@ from rosbags.typesys import Stores, get_typestore
 from lanebench.camera import Camera, Intrinsics, Mount
 from lanebench.camera_files import MOUNT_KEYS, intrinsics_fields
 from lanebench.errors import LanebenchError
-from lanebench.geotiff import is_tiff
+from lanebench.geotiff import crs_offset_of, is_tiff
 from lanebench.importers.messages import (
     CAMERA_INFO_TYPE,
     IMAGE_TYPES,
@@ -49,6 +49,7 @@ class ImportOptions:
     odom_topic: str | None = None
     groundtruth_topic: str | None = None
     groundtruth_frame: str | None = None  # child frame to follow on a tf2_msgs/TFMessage topic
+    groundtruth_in_crs: bool = False  # ground truth in the GeoTIFF map's CRS (e.g. UTM): shift it by crs_offset
     odom_frame: str | None = None
     camera_info_topic: str | None = None
     camera_file: Path | None = None
@@ -291,6 +292,13 @@ def import_bag(bag: Path, out: Path, opts: ImportOptions) -> ImportReport:
         map_yaml = _map_yaml(opts, out)
         frames_idx = np.arange(len(times))
         trajectories = {key: Trajectory.from_poses(frames_idx, times, s.at(times)) for key, s in streams.items()}
+        if opts.groundtruth_in_crs:
+            if "groundtruth" not in trajectories:
+                raise BagError("--groundtruth-in-crs needs --groundtruth-topic")
+            e0, n0 = crs_offset_of(load_map_info(map_yaml))
+            gt = trajectories["groundtruth"]
+            trajectories["groundtruth"] = Trajectory(gt.frame, gt.timestamp, gt.x - e0, gt.y - n0, gt.yaw)
+            report.add(f"groundtruth: shifted from the map's CRS to the world frame by crs_offset [{e0}, {n0}]")
         wanted = [readable[i] for i in order]
         write_recording(
             out,
