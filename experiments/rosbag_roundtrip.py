@@ -81,7 +81,7 @@ def import_args(rec: Recording, bag: Path, out: Path, compressed: bool, gt_kind:
     if rec.lane_width is not None:
         args += ["--lane-width", repr(rec.lane_width)]
     if rec.initial_pose is not None:
-        args += ["--initial-pose", ",".join(repr(float(v)) for v in rec.initial_pose)]
+        args.append("--initial-pose=" + ",".join(repr(float(v)) for v in rec.initial_pose))  # '=': x may be negative
     return args
 
 

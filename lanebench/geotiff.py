@@ -120,10 +120,11 @@ def layout(path: Path) -> RasterLayout:
         if page.dtype != np.uint8:
             raise RecordingError(path, f"map pixels are {page.dtype}, not 8-bit: convert it (gdal_translate -ot Byte -scale)")
         photometric = int(page.photometric)
-        if photometric not in (1, 2):  # MINISBLACK, RGB
+        jpeg_ycbcr = photometric == 6 and int(page.compression) == 7  # JPEG tiles decode to RGB
+        if photometric not in (1, 2) and not jpeg_ycbcr:  # MINISBLACK, RGB
             raise RecordingError(path, f"map TIFF photometric {page.photometric.name} is not supported: save it as RGB or grey")
         spp = int(page.samplesperpixel)
-        colour = 3 if photometric == 2 else 1
+        colour = 1 if photometric == 1 else 3
         if spp < colour:
             raise RecordingError(path, f"map TIFF has {spp} samples per pixel for photometric {page.photometric.name}")
         extras = [int(e) for e in page.extrasamples]

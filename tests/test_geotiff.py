@@ -58,6 +58,7 @@ LAYOUTS = {
     "tiled-deflate-predictor": {"tile": (64, 48), "compression": "zlib", "predictor": "horizontal"},
     "strips-lzw": {"rowsperstrip": 16, "compression": "lzw"},
     "planar-separate": {"planarconfig": "separate", "tile": (32, 32), "compression": "zlib"},
+    "tiled-zstd": {"tile": (64, 64), "compression": "zstd"},
     "uncompressed": {},
 }
 
@@ -69,6 +70,12 @@ def test_windows_read_back_exactly(tmp_path: Path, pixels: np.ndarray, name: str
     for row, col, rows, cols in [(10, 20, 70, 90), (63, 47, 2, 2), (140, 200, 30, 60), (0, 100, 150, 1)]:
         expect = pixels[row : row + rows, col : col + cols]
         np.testing.assert_array_equal(read_window(path, row, col, rows, cols), expect)
+
+
+def test_jpeg_tiles_read_as_tifffile_decodes_them(tmp_path: Path, pixels: np.ndarray) -> None:
+    path = write_geotiff(tmp_path / "ortho.tif", np.ascontiguousarray(pixels[..., :3]), 0.05, tile=(64, 64), compression="jpeg")
+    whole = tifffile.imread(path)
+    np.testing.assert_array_equal(read_window(path, 30, 50, 100, 100), whole[30:130, 50:150])
 
 
 def test_a_window_decodes_only_the_tiles_it_touches(tmp_path: Path, pixels: np.ndarray) -> None:

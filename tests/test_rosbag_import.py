@@ -55,7 +55,7 @@ def test_bag_imports_back_into_the_same_recording(
     args = base_args(rec, bag, out, TOPICS.image + ("/compressed" if compressed else ""))
     args += ["--camera-info-topic", TOPICS.camera_info, "--mount", MOUNT_ARG, "--groundtruth-topic", TOPICS.groundtruth]
     args += ["--groundtruth-frame", TOPICS.vehicle_frame] if gt_kind == "tf" else []
-    args += ["--lane-width", str(rec.lane_width), "--initial-pose", ",".join(map(str, rec.initial_pose))]
+    args += ["--lane-width", str(rec.lane_width), "--initial-pose=" + ",".join(map(str, rec.initial_pose))]
     code, stdout, stderr = run_import(args, capsys)
     assert code == 0, stderr
     assert f"{len(rec)} frames from" in stdout and "0 dropped" in stdout

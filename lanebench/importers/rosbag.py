@@ -148,7 +148,9 @@ def _stamp(msg: Any, bag_time: int) -> int:
 def _pose_stream(reader: AnyReader, bag: Path, topic: str, option: str, child: str | None, report: ImportReport) -> PoseStream:
     conns = _connections(reader, bag, topic, POSE_TYPES, option)
     if conns[0].msgtype in ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage") and not child:
-        raise BagError(f"{bag}: {topic} is a tf topic: also give the frame to follow ({option}-frame, e.g. base_link)")
+        raise BagError(
+            f"{bag}: {topic} is a tf topic: also give the frame to follow ({option.replace('-topic', '-frame')}, e.g. base_link)"
+        )
     rows, frames = [], set()
     for conn, bag_time, raw in reader.messages(connections=conns):
         msg = reader.deserialize(raw, conn.msgtype)
@@ -159,7 +161,7 @@ def _pose_stream(reader: AnyReader, bag: Path, topic: str, option: str, child: s
         raise BagError(f"{bag}: {topic} has no transform with child frame {child!r}")
     if len(frames) > 1:
         raise BagError(
-            f"{bag}: {topic} mixes poses of several frames ({', '.join(sorted(frames))}): pick one with {option}-frame"
+            f"{bag}: {topic} mixes poses of several frames ({', '.join(sorted(frames))}): record one parent -> child pair"
         )
     arr = np.array(sorted(rows), dtype=np.float64)
     keep = np.concatenate([[True], np.diff(arr[:, 0]) > 0])
