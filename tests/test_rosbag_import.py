@@ -116,7 +116,9 @@ def write_empty_ros2_bag(path: Path) -> Path:
     return path
 
 
-@pytest.mark.parametrize("problem", ["missing_topic", "wrong_type", "empty_bag", "not_a_bag", "no_mount", "tf_without_frame"])
+@pytest.mark.parametrize(
+    "problem", ["missing_topic", "wrong_type", "empty_bag", "not_a_bag", "no_mount", "tf_without_frame", "no_map"]
+)
 def test_input_errors_are_one_line_naming_bag_or_topic(
     handmade_recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], problem: str
 ) -> None:
@@ -141,6 +143,8 @@ def test_input_errors_are_one_line_naming_bag_or_topic(
                 TOPICS.groundtruth,
                 "carries tf2_msgs/msg/TFMessage, but --image-topic needs one of sensor_msgs/msg/Image",
             )
+        elif problem == "no_map":
+            args[5], says = str(tmp_path / "missing.yaml"), "map file not found"
         elif problem == "no_mount":
             args, says = args[:-2], "CameraInfo has no mount: give --mount z=HEIGHT"
         else:
@@ -148,9 +152,11 @@ def test_input_errors_are_one_line_naming_bag_or_topic(
     code, _, stderr = run_import(args, capsys)
     assert code == 2
     lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("lanebench-import: error:") and str(bag) in lines[0], stderr
+    named = str(tmp_path / "missing.yaml") if problem == "no_map" else str(bag)  # the file at fault
+    assert len(lines) == 1 and lines[0].startswith("lanebench-import: error:") and named in lines[0], stderr
     assert says in lines[0], lines[0]
     assert "Traceback" not in stderr
+    assert not (tmp_path / "o").exists()  # no half-written recording is left behind
 
 
 def test_a_bare_geotiff_is_a_map_and_crs_ground_truth_is_shifted(

@@ -8,6 +8,7 @@ a pose stream's span (beyond half a frame period) are dropped, and every drop is
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -110,8 +111,8 @@ def _bag_paths(bag: Path) -> list[Path]:
 @contextmanager
 def open_bag(bag: Path) -> Iterator[AnyReader]:
     """An open AnyReader over the bag; unreadable bags are one-line BagErrors."""
-    reader = AnyReader(_bag_paths(bag), default_typestore=get_typestore(Stores.ROS2_HUMBLE))
     try:
+        reader = AnyReader(_bag_paths(bag), default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
     except (AnyReaderError, OSError, ValueError, KeyError) as exc:
         why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
@@ -244,11 +245,23 @@ def _keep_frames(times: np.ndarray, streams: list[PoseStream], half: float, repo
 
 
 def import_bag(bag: Path, out: Path, opts: ImportOptions) -> ImportReport:
-    """Write the recording folder `out` from `bag`; raises BagError / RecordingError on unusable input."""
+    """Write the recording folder `out` from `bag`; raises BagError / RecordingError on unusable input,
+    leaving no half-written folder behind."""
     if out.exists() and any(out.iterdir()):
         raise BagError(f"{out}: output folder exists and is not empty: choose a new one")
     if (opts.camera_file is None) == (opts.camera_info_topic is None):
         raise BagError("give exactly one of --camera camera.yaml or --camera-info-topic TOPIC (with --mount)")
+    existed = out.exists()
+    try:
+        return _import(bag, out, opts)
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        if existed:
+            out.mkdir()
+        raise
+
+
+def _import(bag: Path, out: Path, opts: ImportOptions) -> ImportReport:
     report = ImportReport(out)
     with open_bag(bag) as reader:
         if not any(c.msgcount for c in reader.connections):
