@@ -164,9 +164,9 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     require(isinstance(scale, int | float) and scale > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {scale!r}")
     extractor.settings = replace(onboard, scale=float(scale))
 
-    map_bgr = rec.map_image()
+    map_bgr, map_valid = rec.map_layers()
     aerial_settings = to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial")
-    aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings)
+    aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings, map_valid)
     if len(aerial.points) == 0:
         raise no_markings_error(map_bgr, rec.map_info, aerial_settings)
     name = str(cfg.localizer.get("name", "paper"))
