@@ -246,7 +246,7 @@ def validate(cfg: DictConfig) -> None:
     from lanebench.camera import BevSpec
     from lanebench.features.aerial import AerialSettings
     from lanebench.features.onboard import OnboardSettings
-    from lanebench.localizer import LocalizerSettings
+    from lanebench.localizers import SHARED_KEYS, LocalizerSettings, RobustSettings
     from lanebench.metrics import SuccessCriteria
     from lanebench.world.generate import SyntheticConfig
 
@@ -264,7 +264,8 @@ def validate(cfg: DictConfig) -> None:
     to_dataclass(ExtractorSettings, {**_plain(cfg.extractor, ("onboard", "aerial")), "scale": scale}, "extractor")
     to_dataclass(OnboardSettings, cfg.extractor.onboard, "extractor.onboard", ignore=("scale",)).validate()
     to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial").validate()
-    to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=init_keys).validate()
+    method = RobustSettings if cfg.localizer.get("name") == "robust" else LocalizerSettings
+    to_dataclass(method, cfg.localizer, "localizer", ignore=SHARED_KEYS).validate()
     to_dataclass(InitSettings, {k: cfg.localizer.get(k) for k in init_keys if cfg.localizer.get(k) is not None}, "localizer")
     to_dataclass(BackendKnobs, cfg.backend, "backend")
     to_dataclass(LoggingSettings, cfg.logging, "logging")
