@@ -85,12 +85,17 @@ class LaneMap:
 
     @classmethod
     def build(
-        cls, marking_mask: np.ndarray, info: MapInfo, glare: np.ndarray | None = None, line_width_hint: float | None = None
+        cls,
+        marking_mask: np.ndarray,
+        info: MapInfo,
+        glare: np.ndarray | None = None,
+        line_width_hint: float | None = None,
+        clean: bool = True,
     ) -> LaneMap:
         """Clean and classify a 0/255 marking mask (the aerial extractor's) and build the tables.
 
         A fragment that touches suppressed glare may be a marking cut short by it: it is kept if its
-        width is a marking's, whatever its length."""
+        width is a marking's, whatever its length. `clean=False` keeps every blob (the ablation)."""
         res = info.resolution
         labels, area, perim = component_shapes(marking_mask)
         width_px = 2.0 * area / perim  # a thin strip of length L, width W: area L W, perimeter ~ 2 L
@@ -108,6 +113,8 @@ class LaneMap:
             near_glare = cv2.dilate(glare, np.ones((5, 5), np.uint8)) > 0
             cut[np.unique(labels[near_glare & (marking_mask > 0)])] = True
         line_like = real & (width_px >= 0.5 * w_mark) & (width_px <= 2.0 * w_mark) & ((length_px >= 3.0 * w_mark) | cut)
+        if not clean:
+            line_like = real.copy()
         split = _split_short_long(length_px[line_like & ~cut])
         dashed = line_like & (length_px < split) if split is not None else np.zeros_like(line_like)
         comp_class = np.full(len(area), -1, np.int8)

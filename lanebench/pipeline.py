@@ -69,7 +69,8 @@ class Pipeline:
     @cached_property
     def lanemap(self) -> LaneMap:
         """The whole map's cleaned, classified markings and nearest tables (built on first use)."""
-        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare)
+        clean = self.cfg.localizer.get("clean_map", True) is not False
+        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, clean=clean)
 
     def make_localizer(self) -> Localizer:
         """The localizer the config names (`localizer.name`)."""

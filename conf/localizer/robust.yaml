@@ -2,6 +2,7 @@
 # whole map, per-frame camera pitch/roll, MAP selection over dash-period candidates, information-form
 # fusion, health monitor (ok | degenerate | lost). Distance thresholds come from the map and lane width.
 name: robust
+clean_map: true               # the map keeps only line-shaped blobs (width near the marking width, elongated)
 polyfit: false                # keep every line-shaped marking blob: the paper's polynomial band (extractor.onboard.polyfit) drops dashes on tight bends
 motion: auto                  # auto (odometry if the recording has it, else constant_velocity) | odometry | constant_velocity | none
 odometry_noise:               # std per step (AMCL-style): grows with distance and turn driven

@@ -11,7 +11,7 @@ from lanebench.localizers.paper import FrameEstimate, LocalizerSettings, PaperLo
 from lanebench.localizers.robust import RobustLocalizer, RobustSettings
 
 LOCALIZERS = ("paper", "robust")
-SHARED_KEYS = ("name", "init", "initial_pose", "init_perturbation", "polyfit")  # read by the run, not by a method
+SHARED_KEYS = ("name", "init", "initial_pose", "init_perturbation", "polyfit", "clean_map")  # read by the run, not by a method
 
 __all__ = [
     "LOCALIZERS",

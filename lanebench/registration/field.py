@@ -93,14 +93,17 @@ class FieldRegistration:
         return out + [s.sigma] * max(s.max_iterations - len(out), 1)
 
     def residuals(
-        self, points: np.ndarray, classes: np.ndarray, state: np.ndarray, jacobian: bool = True, mount: bool = True
+        self,
+        points: np.ndarray,
+        classes: np.ndarray,
+        state: np.ndarray,
+        jacobian: bool = True,
+        mount_jacobian: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """(signed distance e, inlier mask, (N, 5) de/dstate; mount columns only with `mount`) at `state`."""
-        free_mount = mount and jacobian
-        if free_mount:
-            g, jm = self.mount.jacobian(points, state[3:])
-        else:
-            g, jm = self.mount.apply(points, state[3:]), None
+        """(signed distance e, inlier mask, (N, 5) de/dstate) at `state`; the mount columns need the
+        points' (N, 2, 2) derivative by pitch and roll (`mount_jacobian`), else they stay 0."""
+        g = self.mount.apply(points, state[3:])
+        jm = mount_jacobian
         c, s = np.cos(state[2]), np.sin(state[2])
         p = np.column_stack([c * g[:, 0] - s * g[:, 1] + state[0], s * g[:, 0] + c * g[:, 1] + state[1]])
         q, normal, inside = self.lanemap.nearest(p, classes)
@@ -140,9 +143,12 @@ class FieldRegistration:
         lam = prior.information[np.ix_(free, free)]
         info = np.zeros((5, 5))
         iterations = 0
+        jm: np.ndarray | None = None
         sigmas = self._sigmas()
-        for iterations, sigma in enumerate(sigmas, start=1):  # noqa: B007 (the count is reported)
-            e, inlier, jac = self.residuals(points, classes, state, mount=mount)
+        for iterations, sigma in enumerate(sigmas, start=1):
+            if mount and (jm is None or iterations % 4 == 1):  # the mount's effect is smooth: relinearise now and then
+                jm = self.mount.jacobian(points, state[3:])[1]
+            e, inlier, jac = self.residuals(points, classes, state, mount_jacobian=jm if mount else None)
             assert jac is not None
             w = inlier / (1.0 + (e / sigma) ** 2) / (sigma**2 * s.correlation)
             jf = jac[:, free]

@@ -1,0 +1,136 @@
+"""The measurement floor: one registration started from the true pose on every frame.
+
+No localizer can be more accurate than the lane cloud it registers. For camera wobble amplitudes of
+0, 0.5, 1, 1.5 and 2° (pitch and roll) on every built-in track, each frame is registered once from
+its true pose: the paper's ICP (K = 1, camera.yaml's mount), the robust tracker's likelihood-field
+registration with camera.yaml's mount, and the same with the per-frame pitch / roll estimated
+jointly. Recordings are whole laps at 3 fps (about 100 frames spread around each lap).
+Writes results/measurement.md and measurement.png.
+
+    python experiments/measurement.py            # about 10 minutes on 2 cores
+    python experiments/measurement.py --smoke    # 2 amplitudes, 12 frames, one track
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import TRACKS, command, parser, save_figure, write_table
+
+from lanebench.config import compose
+from lanebench.features.onboard import OnboardExtractor
+from lanebench.metrics import SuccessCriteria, frame_errors
+from lanebench.pipeline import Pipeline, build_pipeline
+from lanebench.registration.field import Prior
+
+AMPLITUDES = (0.0, 0.5, 1.0, 1.5, 2.0)
+STRICT = SuccessCriteria(position_m=0.05, heading_deg=2.0)
+
+
+def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
+    """Per-method rows of one recording: errors of one registration from the true pose per frame."""
+    cfg = compose(
+        ["dataset=synthetic", f"dataset.world.track={track}", f"dataset.world.wobble_deg={wobble}", *world, "localizer=robust"]
+    )
+    pipe = build_pipeline(cfg)
+    rec = pipe.recording
+    truth_mount = pd.read_csv(rec.root / rec.extra["truth"]["mount_wobble"])
+    paper = pipe.localizer(n_initial=1)
+    paper_features = paper_extractor(pipe)
+    methods = {"field, mount fixed": pipe.robust(mount="fixed"), "field, mount estimated": pipe.robust(mount="estimated")}
+    lw = float(pipe.lane_width)
+    sigma_m = np.radians(pipe.robust().settings.mount_sigma_deg)
+    info = np.diag([1 / lw**2, 1 / lw**2, 1 / np.radians(30.0) ** 2, 1 / sigma_m**2, 1 / sigma_m**2])
+    poses: dict[str, list[np.ndarray]] = {"paper ICP (K=1), mount fixed": [], **{k: [] for k in methods}}
+    times: dict[str, list[float]] = {k: [] for k in poses}
+    pitch_err = []
+    for i in range(len(rec)):
+        gt = rec.groundtruth.pose(i)
+        image = rec.image(i)
+        feats = pipe.extractor.extract(image)
+        source = paper_features.extract(image).points
+        t0 = time.perf_counter()
+        poses["paper ICP (K=1), mount fixed"].append(paper.step(i, source, gt).pose)
+        times["paper ICP (K=1), mount fixed"].append(time.perf_counter() - t0)
+        for name, loc in methods.items():
+            pts, cls, _ = loc.measurement(feats, gt)
+            start = np.r_[gt, 0.0, 0.0]
+            t0 = time.perf_counter()
+            fit = loc.field.fit(pts, cls, start, Prior(start, info))
+            times[name].append(time.perf_counter() - t0)
+            poses[name].append(fit.pose)
+            if name.endswith("estimated"):
+                pitch_err.append(abs(np.degrees(fit.mount[0]) - truth_mount.pitch_offset_deg[i]))
+    out = []
+    gts = rec.groundtruth.poses
+    for name, p in poses.items():
+        e = frame_errors(np.array(p), gts, lw, STRICT)
+        out.append(
+            {
+                "track": track,
+                "wobble deg": wobble,
+                "method": name,
+                "frames": len(e),
+                "success": float(e.success.mean()),
+                "lateral med mm": 1e3 * float(e.lateral_error_m.abs().median()),
+                "longitudinal med mm": 1e3 * float(e.longitudinal_error_m.abs().median()),
+                "heading med deg": float(e.heading_error_deg.abs().median()),
+                "pitch err med deg": float(np.median(pitch_err)) if name.endswith("estimated") else np.nan,
+                "ms per registration": 1e3 * float(np.median(times[name])),
+            }
+        )
+    return out
+
+
+def paper_extractor(pipe: Pipeline) -> OnboardExtractor:
+    """The paper's onboard extractor (with its polynomial band) beside the robust tracker's."""
+    s = pipe.extractor.settings
+    return OnboardExtractor(pipe.extractor.bev, replace(s, polyfit=replace(s.polyfit, enabled=True)))
+
+
+def main() -> None:
+    args = parser(__doc__, "outputs/experiments/measurement").parse_args()
+    tracks = TRACKS[:1] if args.smoke else TRACKS
+    amplitudes = (0.0, 1.5) if args.smoke else AMPLITUDES
+    world = ("dataset.world.fps=3", "dataset.world.n_frames=12") if args.smoke else ("dataset.world.fps=3",)
+    rows = []
+    for track in tracks:
+        for w in amplitudes:
+            rows += floor(track, w, world)
+            print(pd.DataFrame(rows[-3:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
+    table = pd.DataFrame(rows)
+    fixed = table[table.method == "field, mount fixed"].set_index(["track", "wobble deg"])["ms per registration"]
+    est = table[table.method == "field, mount estimated"].set_index(["track", "wobble deg"])["ms per registration"]
+    cost = float((est - fixed).median())
+    notes = (
+        "One registration from the true pose on every frame; success = position error < 5 cm and heading error < 2°. "
+        f"Estimating pitch and roll costs {cost:.2f} ms per frame over the fixed-mount registration (median over recordings, "
+        "one core, the machine shared with other work)."
+    )
+    write_table(table, args.out, "measurement", command("measurement.py", args), notes)
+    plot(table, args.out / "measurement.png")
+
+
+def plot(table: pd.DataFrame, path: Path) -> None:
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for method, style in zip(table.method.unique(), ("-o", "--s", "-^"), strict=False):
+        sub = table[table.method == method].groupby("wobble deg")
+        axes[0].plot(sub["success"].min(), style, label=method)
+        axes[1].plot(sub["heading med deg"].max(), style, label=method)
+    axes[0].set(xlabel="wobble amplitude (deg)", ylabel="frames within 5 cm / 2° (worst track)", ylim=(0, 1.02))
+    axes[1].set(xlabel="wobble amplitude (deg)", ylabel="median heading error, deg (worst track)")
+    axes[0].axhline(0.99, color="k", lw=0.8, ls="--")
+    axes[0].legend(fontsize=8)
+    save_figure(fig, path)
+
+
+if __name__ == "__main__":
+    main()
