@@ -73,6 +73,12 @@ def _normals(mask: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]
     return np.cos(angle), np.sin(angle)
 
 
+def centre_ridge(sel: np.ndarray) -> np.ndarray:
+    """The middle of every stroke of a boolean mask: pixels at least as deep inside as their 8 neighbours."""
+    dist = cv2.distanceTransform(sel.astype(np.uint8), cv2.DIST_L2, 5)
+    return sel & (dist >= cv2.dilate(dist, np.ones((3, 3), np.uint8)) - 1e-3)
+
+
 @dataclass
 class LaneMap:
     """Classified, cleaned marking raster of the whole map with per-class nearest tables."""
@@ -151,12 +157,15 @@ class LaneMap:
 
     @staticmethod
     def _table(sel: np.ndarray, info: MapInfo, nu: np.ndarray, nv: np.ndarray) -> NearestTable:
-        rows, cols = np.nonzero(sel)  # row-major: OpenCV's label order for DIST_LABEL_PIXEL
+        """Nearest-centreline table of one class: distances are measured to the paint's centre ridge, so a
+        point anywhere on a marking has its offset from the marking's middle as residual (not 0)."""
+        rows, cols = np.nonzero(centre_ridge(sel))  # row-major: OpenCV's label order for DIST_LABEL_PIXEL
         world = np.vstack([np.zeros((1, 2)), info.pixel_to_world(cols, rows)])
         normal = np.vstack([[1.0, 0.0], np.column_stack([nu[rows, cols], -nv[rows, cols]])])  # image v points down
         if len(rows) == 0:
             return NearestTable(np.zeros(sel.shape, np.int32), world, normal)
-        src = np.where(sel, 0, 255).astype(np.uint8)
+        src = np.full(sel.shape, 255, np.uint8)
+        src[rows, cols] = 0
         _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
         return NearestTable(labels.astype(np.int32), world, normal)
 

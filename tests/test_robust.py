@@ -1,0 +1,198 @@
+"""The robust tracker's parts against truth: line classes, the covariance on a straight, fusion with the
+prior, MAP selection against a dash-period slip, the per-frame pitch estimate, and a short end-to-end
+run that the paper localizer cannot match."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from lanebench.app import run
+from lanebench.camera import Camera, Intrinsics, Mount
+from lanebench.config import compose
+from lanebench.features.mount import MountModel
+from lanebench.geometry import compose as compose_pose
+from lanebench.geometry import relative, transform_points
+from lanebench.lanemap import LaneMap, LineClass
+from lanebench.localizers.motion import MotionNoise, propagate, step_covariance
+from lanebench.pipeline import build_pipeline
+from lanebench.recording import MapInfo
+from lanebench.registration.field import FieldRegistration, FieldSettings, Prior
+
+RES = 0.005
+LINE = 0.025
+LANE = 0.30
+DASH, GAP = 0.15, 0.15
+H, W = 400, 1600  # 8 m x 2 m of straight road along +x
+
+
+def straight_road(dashes: bool = True, missing_dash: float | None = None) -> tuple[LaneMap, np.ndarray]:
+    """A straight two-lane road along +x (solid at y = +-LANE, dashed centre at y = 0) and its paint cloud."""
+    mask = np.zeros((H, W), np.uint8)
+    info = MapInfo(Path("road.png"), RES, (0.0, -1.0), H, W)
+
+    def row(y: float) -> int:
+        return round(H - (y - info.origin[1]) / RES - 0.5)
+
+    half = int(LINE / RES / 2)
+    for y in (-LANE, LANE):
+        mask[row(y) - half : row(y) + half + 1, 20 : W - 20] = 255
+    if dashes:
+        x = 0.2
+        while x + DASH < W * RES - 0.2:
+            if missing_dash is None or abs(x - missing_dash) > 1e-6:
+                c0, c1 = int(x / RES), int((x + DASH) / RES)
+                mask[row(0.0) - half : row(0.0) + half + 1, c0:c1] = 255
+            x += DASH + GAP
+    rows, cols = np.nonzero(mask)
+    return LaneMap.build(mask, info), info.pixel_to_world(cols, rows)
+
+
+def vehicle_cloud(world: np.ndarray, pose: np.ndarray, reach: tuple[float, float] = (0.3, 1.5)) -> np.ndarray:
+    """The map paint a camera at `pose` sees ahead, in the vehicle frame (every other pixel)."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    local = (world - pose[:2]) @ np.array([[c, -s], [s, c]])
+    keep = (local[:, 0] > reach[0]) & (local[:, 0] < reach[1]) & (np.abs(local[:, 1]) < 0.6)
+    return local[keep][::2]
+
+
+def field(lanemap: LaneMap, estimate_mount: bool = False) -> FieldRegistration:
+    cam = Camera(Intrinsics(640, 480, 400, 400, 320, 240), Mount(0.1, 0.0, 0.18, 22.0))
+    return FieldRegistration(lanemap, MountModel(cam), FieldSettings(sigma=0.008, gate=LANE / 4, correlation=4.0), estimate_mount)
+
+
+def prior(mean: np.ndarray, sigma_xy: float, sigma_yaw: float) -> Prior:
+    return Prior(np.r_[mean, 0.0, 0.0], np.diag([sigma_xy**-2, sigma_xy**-2, sigma_yaw**-2, 1e4, 1e4]))
+
+
+def test_map_classes_and_paint_measured_from_the_map() -> None:
+    lanemap, _ = straight_road()
+    s = lanemap.stats
+    assert s.marking_width == pytest.approx(LINE, rel=0.3)
+    assert s.dash_length == pytest.approx(DASH, rel=0.15)
+    assert s.dash_period == pytest.approx(DASH + GAP, rel=0.05)
+    centre = lanemap.classes[H // 2 - 2 : H // 2 + 3]
+    assert set(np.unique(centre[centre >= 0])) == {LineClass.DASHED}
+    assert set(np.unique(lanemap.classes[lanemap.classes >= 0])) == {LineClass.SOLID, LineClass.DASHED}
+
+
+def test_map_cleaning_drops_blobs_that_are_not_lines() -> None:
+    lanemap, _ = straight_road()
+    mask = lanemap.mask.copy()
+    cv2.rectangle(mask, (600, 40), (700, 90), 255, -1)  # a 0.5 m x 0.25 m white box
+    cv2.circle(mask, (900, 60), 3, 255, -1)  # speckle
+    cleaned = LaneMap.build(mask, lanemap.info)
+    assert cleaned.stats.n_dropped == 2 and cleaned.mask[40:91, 600:701].max() == 0 and cleaned.mask[60, 900] == 0
+    assert cleaned.stats.pixels_kept == lanemap.stats.pixels_kept
+
+
+def test_onboard_classes_against_generator_truth(synthetic_recording: Path) -> None:
+    """Onboard solid / dashed labels agree with the map's true labels at the true pose (unknown excluded)."""
+    cfg = compose(["dataset=folder", f"dataset.path={synthetic_recording}", "localizer=robust"])
+    pipe = build_pipeline(cfg)
+    loc = pipe.robust()
+    labels = cv2.imread(str(synthetic_recording / "truth" / "map_labels.png"), cv2.IMREAD_UNCHANGED)  # 1 solid, 2 dashed
+    info = pipe.recording.map_info
+    right = total = 0
+    for i in range(0, 40, 4):
+        gt = pipe.truth(i)
+        pts, cls, _ = loc.measurement(pipe.extractor.extract(pipe.recording.image(i)), gt)
+        uv = np.rint(info.world_to_pixel(transform_points(gt, pts))).astype(int)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < info.width) & (uv[:, 1] >= 0) & (uv[:, 1] < info.height)
+        truth = np.zeros(len(pts), int)
+        truth[ok] = cv2.dilate(labels, np.ones((5, 5), np.uint8))[uv[ok, 1], uv[ok, 0]]
+        known = (cls != LineClass.UNKNOWN) & (truth > 0)
+        right += int(((cls[known] == LineClass.SOLID) == (truth[known] == 1)).sum())
+        total += int(known.sum())
+    assert total > 500 and right / total > 0.97, (right, total)
+
+
+def test_covariance_on_a_straight_of_solid_lines_is_long_not_wide() -> None:
+    lanemap, paint = straight_road(dashes=False)
+    truth = np.array([3.0, 0.15, 0.0])
+    src = vehicle_cloud(paint, truth)
+    fit = field(lanemap).fit(src, np.full(len(src), LineClass.UNKNOWN), np.r_[truth, 0, 0], prior(truth, 0.05, 0.1))
+    cov = fit.covariance[:2, :2]
+    assert np.sqrt(cov[0, 0]) > 0.9 * 0.05  # along the lines: the prior alone
+    assert np.sqrt(cov[1, 1]) < 0.1 * np.sqrt(cov[0, 0])  # across: pinned by the markings
+    assert fit.information[0, 0] < 1e-6 * fit.information[1, 1]
+
+
+def test_fusion_takes_the_prior_along_solid_lines_and_the_markings_across() -> None:
+    lanemap, paint = straight_road(dashes=False)
+    truth = np.array([3.0, 0.15, 0.0])
+    src = vehicle_cloud(paint, truth)
+    mean = compose_pose(truth, np.array([0.03, 0.02, 0.0]))  # the prediction: 3 cm ahead, 2 cm left
+    fit = field(lanemap).fit(src, np.full(len(src), LineClass.UNKNOWN), np.r_[mean, 0, 0], prior(mean, 0.05, 0.1))
+    err = relative(truth, fit.pose)
+    assert err[0] == pytest.approx(0.03, abs=1e-3)  # longitudinal: the prior's value
+    assert abs(err[1]) < 2e-3  # lateral: the markings'
+
+
+def test_posterior_rejects_a_dash_period_slip_that_the_best_fit_prefers() -> None:
+    """The map misses one dash; the onboard view of it fits only one period back, so the best fit alone
+    slips, while the posterior keeps the motion prior's answer."""
+    truth = np.array([3.0, 0.15, 0.0])
+    _, paint = straight_road()
+    src = vehicle_cloud(paint, truth)
+    holey, _ = straight_road(missing_dash=0.2 + 12 * (DASH + GAP))  # a dash the camera sees at about 1.2 m
+    cls = np.full(len(src), LineClass.UNKNOWN)
+    reg = field(holey)
+    starts = [compose_pose(truth, np.array([k * (DASH + GAP), 0.0, 0.0])) for k in (0, -1, 1)]
+    alone = [reg.fit(src, cls, np.r_[p, 0, 0], prior(truth, 1.0, 0.5)) for p in starts]  # registration, no motion prior
+    best_fit = min(alone, key=lambda f: (-f.inlier_fraction, f.rms))
+    fused = [reg.fit(src, cls, np.r_[p, 0, 0], prior(truth, 0.05, 0.02)) for p in starts]  # odometry: 5 cm
+    best_posterior = min(fused, key=lambda f: f.cost)
+    assert abs(relative(truth, best_fit.pose)[0]) > 0.25  # plain best fit: a period off
+    assert abs(relative(truth, best_posterior.pose)[0]) < 0.01
+
+
+def test_motion_covariance_grows_with_distance_and_turn() -> None:
+    noise = MotionNoise()
+    cov = np.zeros((3, 3))
+    pose = np.zeros(3)
+    sizes = []
+    for _ in range(5):
+        step = np.array([0.1, 0.0, 0.05])
+        pose, cov = propagate(pose, cov, step, step_covariance(step, 0.1, noise))
+        sizes.append(np.trace(cov))
+    assert np.all(np.diff(sizes) > 0)
+    short = step_covariance(np.array([0.01, 0.0, 0.0]), 0.1, noise)
+    long = step_covariance(np.array([0.1, 0.0, 0.3]), 0.1, noise)
+    assert long[0, 0] > short[0, 0] and long[2, 2] > short[2, 2]
+
+
+def test_pitch_offset_recovered_from_frames(synthetic_recording: Path) -> None:
+    """The generator's true per-frame pitch wobble is recovered from the image to within 0.1 deg."""
+    cfg = compose(["dataset=folder", f"dataset.path={synthetic_recording}", "localizer=robust"])
+    pipe = build_pipeline(cfg)
+    loc = pipe.robust()
+    wobble = pd.read_csv(synthetic_recording / "truth" / "mount_wobble.csv")
+    errors = []
+    for i in range(0, 40, 3):
+        gt = pipe.truth(i)
+        pts, cls, _ = loc.measurement(pipe.extractor.extract(pipe.recording.image(i)), gt)
+        start = np.r_[gt, 0.0, 0.0]
+        info = np.diag([1 / LANE**2] * 2 + [1 / np.radians(30) ** 2] + [1 / np.radians(2) ** 2] * 2)
+        fit = loc.field.fit(pts, cls, start, Prior(start, info))
+        errors.append(abs(np.degrees(fit.mount[0]) - wobble.pitch_offset_deg[i]))
+    assert np.median(errors) < 0.1, errors
+    assert max(abs(wobble.pitch_offset_deg[:40])) > 0.2  # the frames really pitch
+
+
+def test_robust_tracks_a_short_recording_the_paper_does_not(synthetic_recording: Path, tmp_path: Path) -> None:
+    strict = ["metrics.success.position_m=0.05", "metrics.success.heading_deg=2", "logging.rerun=false", "logging.progress=false"]
+    common = ["dataset=folder", f"dataset.path={synthetic_recording}", *strict]
+    robust = run(compose([*common, "localizer=robust"]), tmp_path / "robust").summary
+    paper = run(compose([*common, "localizer=paper"]), tmp_path / "paper").summary
+    assert robust["success_rate"] >= 0.95, robust["success_rate"]
+    assert paper["success_rate"] < robust["success_rate"] - 0.1, (paper["success_rate"], robust["success_rate"])
+    assert robust["lane_flips"] == 0 and robust["false_confidence_rate"] == 0.0
+    table = pd.read_csv(tmp_path / "robust" / "per_frame.csv")
+    assert table[["x", "y", "yaw", "cov_xx", "cov_yy", "cov_yawyaw"]].notna().all().all()
+    assert set(table.status) <= {"ok", "degenerate", "lost"} and (table.status == "ok").mean() > 0.9
+    assert {"pitch_error_deg_median", "nees_mean"} <= set(robust)
