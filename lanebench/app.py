@@ -198,7 +198,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
             "recording": rec.name,
             "localizer": localizer.name,
             **localizer.summary(),
-            "backend": str(cfg.backend.name),
+            "backend": str(cfg.backend.name) if localizer.name == "paper" else "likelihood field",
             "scale": float(scale),
             "n_map_points": len(aerial.points),
             "config_fingerprint": fingerprint,
@@ -250,7 +250,8 @@ def format_summary(summary: dict[str, Any]) -> str:
     """Human-readable summary lines printed after a run."""
     keys = [
         ("recording", "{}"),
-        ("backend", "{}"),
+        ("localizer", "{}"),
+        ("motion", "{}"),
         ("n_frames", "{}"),
         ("frames_flagged", "{}"),
         ("success_rate", "{:.1%}"),
@@ -259,6 +260,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("lateral_error_m_median", "{:.4f} m"),
         ("heading_error_deg_median", "{:.2f} deg"),
         ("lane_flips", "{}"),
+        ("false_confidence_rate", "{:.1%}"),
+        ("nees_mean", "{:.2f}"),
+        ("pitch_error_deg_median", "{:.3f} deg"),
         ("nn_rmse_px_median", "{:.2f} px"),
         ("fps", "{:.1f}"),
     ]
