@@ -1,8 +1,8 @@
 """The robust tracker beside the paper's localizer: whole laps of every built-in track at 30 and 10 fps.
 
-Variants per track and frame rate: the faithful paper localizer, the paper with odometry, the robust
-tracker with odometry and with constant velocity (no odometry at all). Success here is the issue's
-bar: position error < 5 cm and heading error < 2°. `trefoil` is a track shape added after the robust
+Variants per track and frame rate: the faithful paper localizer (results/paper_baseline.md has the
+paper with odometry too), the robust tracker with odometry and with constant velocity (no odometry).
+Success here is the issue's bar: position error < 5 cm and heading error < 2°. `trefoil` is a track shape added after the robust
 tracker was developed (a check of generalisation, reported apart). An ablation on one track switches
 each part of the robust tracker off in turn. Writes results/robust.md, robust_ablation.md and robust.png.
 
@@ -27,7 +27,6 @@ UNSEEN = ("trefoil",)
 STRICT = ("metrics.success.position_m=0.05", "metrics.success.heading_deg=2.0")
 VARIANTS = {
     "paper (faithful)": ("localizer=paper",),
-    "paper + odometry": ("localizer=paper", "localizer.motion=odometry"),
     "robust, odometry": ("localizer=robust", "localizer.motion=odometry"),
     "robust, constant velocity": ("localizer=robust", "localizer.motion=constant_velocity"),
 }

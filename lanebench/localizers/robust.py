@@ -24,7 +24,7 @@ from lanebench.errors import require
 from lanebench.features.aerial import UnknownRegions
 from lanebench.features.bev_motion import BevMotion
 from lanebench.features.line_classes import classify_pixels, edge_band
-from lanebench.features.mount import MountModel
+from lanebench.features.mount import MountModel, mount_observable
 from lanebench.features.onboard import OnboardExtractor
 from lanebench.features.segment import grid_subsample
 from lanebench.geometry import compose, transform_points, wrap_angle
@@ -208,11 +208,12 @@ class RobustLocalizer:
         if len(pts) < s.min_source_points:
             return self._keep(frame, predicted, cov_pred, "lost", t0, n_skipped=skipped)
         prior = self._prior(predicted, cov_pred, dt)
-        fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior)]
+        free = self.field.estimate_mount and self.mount_observable(pts)  # else the filtered mount stands
+        fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free)]
         if self._needs_seed(frame):
             predicted, cov_pred = self._seed(frame, fits[0])
             prior = self._prior(predicted, cov_pred, dt)
-            fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior)]
+            fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free)]
         starts = [predicted, *self._starts(predicted, cov_pred, fits[0].cost)]
         # the mount belongs to the image, not to the candidate: shifted starts keep the prediction's
         fits += [self.field.fit(pts, cls, np.r_[p, fits[0].mount], prior, free_mount=False) for p in starts[1:]]
@@ -223,14 +224,16 @@ class RobustLocalizer:
             # the evidence disagrees with the prediction: widen the prior as much as the disagreement says, refit
             wide = cov_pred * (innovation / self._innovation_limit)
             prior = self._prior(predicted, wide, dt)
-            fits = [self.field.fit(pts, cls, f.state, prior, free_mount=None if j == 0 else False) for j, f in enumerate(fits)]
+            fits = [self.field.fit(pts, cls, f.state, prior, free_mount=free and j == 0) for j, f in enumerate(fits)]
             chosen = self._select(fits)
             best = fits[chosen]
         cov = best.covariance[:3, :3]
         status, degeneracy = self._health(best, cov, innovation)
         self._pose, self._cov = best.pose, cov
-        if s.mount == "estimated":
+        if free:
             self._mount, self._mount_var = best.mount, np.diag(best.covariance)[3:].copy()
+        else:
+            self._mount, self._mount_var = prior.mean[3:], 1.0 / np.diag(prior.information)[3:]
         self.motion.observe(frame.timestamp, best.pose)
         self._previous_bev = frame.features.bev
         numbers = {
@@ -251,6 +254,10 @@ class RobustLocalizer:
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
+
+    def mount_observable(self, pts: np.ndarray) -> bool:
+        """Whether this frame's cloud can show the camera's pitch and roll (two lines side by side)."""
+        return mount_observable(pts, self.lane_width, self.lanemap.stats.marking_width)
 
     def _needs_seed(self, frame: FrameInput) -> bool:
         """Constant velocity with no motion seen yet, and a previous BEV to measure it from."""
