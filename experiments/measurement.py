@@ -4,7 +4,8 @@ No localizer can be more accurate than the lane cloud it registers. For camera w
 0, 0.5, 1, 1.5 and 2° (pitch and roll) on every built-in track, each frame is registered once from
 its true pose: the paper's ICP (K = 1, camera.yaml's mount), the robust tracker's likelihood-field
 registration with camera.yaml's mount, and the same with the per-frame pitch / roll estimated
-jointly. Recordings are whole laps at 3 fps (about 100 frames spread around each lap).
+jointly (where the frame shows two lines side by side; else camera.yaml's). Recordings are whole
+laps at 3 fps (about 100 frames spread around each lap).
 Writes results/measurement.md and measurement.png.
 
     python experiments/measurement.py            # about 10 minutes on 2 cores
@@ -64,7 +65,8 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
             pts, cls, _ = loc.measurement(feats, gt)
             start = np.r_[gt, 0.0, 0.0]
             t0 = time.perf_counter()
-            fit = loc.field.fit(pts, cls, start, Prior(start, info))
+            free = loc.field.estimate_mount and loc.mount_observable(pts)
+            fit = loc.field.fit(pts, cls, start, Prior(start, info), free_mount=free)
             times[name].append(time.perf_counter() - t0)
             poses[name].append(fit.pose)
             if name.endswith("estimated"):
