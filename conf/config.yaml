@@ -45,9 +45,12 @@ hydra:
         python -m lanebench +sweep=roi                        # multirun over ROI sizes + table
 
       Options with a fixed set of values (every other value is a number, a path or true/false):
-        dataset=synthetic|folder          dataset.world.track=oval|kidney|rectangle   dataset.strict=false|true
+        dataset=synthetic|folder          dataset.world.track=oval|kidney|rectangle|trefoil   dataset.strict=false|true
         dataset.world.frame_format=jpg|png                     extractor.onboard.scale=<number>|auto
-        localizer.motion=none|odometry    localizer.pattern=lattice|random   localizer.init=recording|groundtruth
+        localizer=paper|robust            localizer.init=recording|groundtruth
+        localizer.motion=none|odometry (paper); auto, odometry, constant_velocity or none (robust)
+        localizer.pattern=lattice|random (paper)                localizer.mount=estimated|fixed (robust)
+        localizer.selection=posterior|likelihood (robust)
         localizer.initial_pose=null|[x,y,yaw]                  localizer.init_perturbation=[forward_m,left_m,yaw_deg]
         backend=custom|open3d|kiss_icp|small_gicp              backend.nearest=lookup|kdtree
         backend.robust=none|huber|cauchy (custom)              backend.registration_type=ICP|GICP (small_gicp)

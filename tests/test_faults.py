@@ -384,9 +384,10 @@ def test_help_lists_the_allowed_values_and_they_are_the_accepted_ones(tmp_path: 
     ):
         assert key in choices, header
     for key, values in choices.items():
-        if key in ("dataset", "backend"):
+        if key in ("dataset", "backend", "localizer"):
             continue  # config groups: Hydra lists them itself
         extra = ["backend=small_gicp"] if key == "backend.registration_type" else []
+        extra += ["localizer=robust"] if key in ("localizer.mount", "localizer.selection") else []
         for value in values.split("|"):
             cfg = compose([*extra, f"{key}={value}"])
             validate(cfg)
