@@ -35,5 +35,6 @@ def load_dataset(cfg: DictConfig, *, progress: bool = True) -> Recording:
         from lanebench.world.generate import cached_recording
 
         cache = Path(str(cfg.cache_dir)).expanduser()
-        return load_recording(cached_recording(synthetic_config(cfg.world), cache, progress=progress))
+        frames = None if cfg.get("max_frames") is None else int(cfg.max_frames)  # generate only the frames the run reads
+        return load_recording(cached_recording(synthetic_config(cfg.world), cache, progress=progress, frames=frames))
     raise ConfigError("dataset.kind", f"unknown dataset kind {kind!r} (expected 'synthetic' or 'folder')")

@@ -14,11 +14,20 @@ from lanebench.geometry import relative, transform_points
 from lanebench.recording import MapInfo, load_recording, read_image
 from lanebench.world import generate as gen
 from lanebench.world.aerial import AerialStyle, render_aerial
-from lanebench.world.camera_render import cast_rays, render_frame, render_marking_labels, render_marking_mask
+from lanebench.world.camera_render import (
+    RENDERERS,
+    cast_rays,
+    render_frame,
+    render_marking_labels,
+    render_marking_mask,
+    render_scene,
+    sure_surfaces,
+)
 from lanebench.world.drive import DriveSpec, drive, lane_centre
 from lanebench.world.generate import SyntheticConfig, cached_recording, generate_recording, recording_key
 from lanebench.world.markings import MarkingKind, RoadSpec, dash_intervals, road_markings
 from lanebench.world.noise import rng_for
+from lanebench.world.plane_warp import pixel_from_world
 from lanebench.world.scene import World, WorldSpec, build_world
 from lanebench.world.schedules import wobbled_mount
 from lanebench.world.track import TRACK_NAMES, make_track
@@ -160,6 +169,62 @@ def test_wobbled_mount_renders_as_the_replaced_camera(world: World, camera: Came
     assert np.allclose(hits.xyz[idx, :2], expect, atol=2e-4)
 
 
+def _views(world: World, camera: Camera) -> list[tuple[np.ndarray, object]]:
+    """Poses with wobbled mounts: on a straight, in a curve, and facing a box from close by (walls everywhere)."""
+    run = drive(world.track, world.road, DriveSpec(n_frames=400), rng_for(0, "drive"))
+    box = world.clutter.boxes[1]
+    a = np.arctan2(box.y, box.x)  # look outwards at a box from 0.7 m
+    facing = np.array([box.x - 0.7 * np.cos(a), box.y - 0.7 * np.sin(a), a])
+    poses = [run.groundtruth.pose(i) for i in (0, 150, 300)] + [facing]
+    return [(p, wobbled_mount(camera.mount, np.array([0.6, -0.5]) * (-1) ** i)) for i, p in enumerate(poses)]
+
+
+@pytest.mark.parametrize("distortion", [(0.0, 0.0, 0.0, 0.0, 0.0), (-0.28, 0.09, 0.0005, -0.0004, 0.0)])
+def test_fast_renderer_labels_only_pixels_whose_ray_meets_that_surface_first(world: World, camera: Camera, distortion) -> None:
+    """The homography path may warp a pixel only if the exact ray cast agrees (floor or that wall, never a box)."""
+    cam = replace(camera, intrinsics=replace(camera.intrinsics, distortion=distortion))
+    n_px = cam.intrinsics.width * cam.intrinsics.height
+    saw_box = False
+    for pose, mount in _views(world, cam):
+        labels = sure_surfaces(world, cam, pixel_from_world(Camera(cam.intrinsics, mount), pose)).ravel()
+        hits = cast_rays(world, cam, pose, mount)
+        expect = np.where(hits.kind == 0, 1, np.where(hits.kind == 1, 2 + hits.wall, 255))
+        sure = labels > 0
+        assert np.array_equal(labels[sure], expect[sure])
+        saw_box |= bool(np.any(hits.kind == 2))
+        assert np.count_nonzero(~sure & (hits.kind != 2)) < 0.03 * n_px  # besides boxes only thin outlines are cast
+    assert saw_box
+
+
+@pytest.mark.parametrize("distortion", [(0.0, 0.0, 0.0, 0.0, 0.0), (-0.28, 0.09, 0.0005, -0.0004, 0.0)])
+def test_fast_renderer_draws_the_exact_picture(world: World, camera: Camera, distortion) -> None:
+    """Fast (homography) vs exact (ray per pixel) radiance: mean |diff| < 0.01 grey level, none above 2 levels."""
+    cam = replace(camera, intrinsics=replace(camera.intrinsics, distortion=distortion))
+    for pose, mount in _views(world, cam):
+        exact = render_scene(world, cam, pose, mount, renderer="exact")
+        fast = render_scene(world, cam, pose, mount, renderer="fast")
+        diff = np.abs(fast - exact)
+        assert diff.mean() < 0.01 and np.percentile(diff, 99.9) <= 1.0 and diff.max() <= 2.0, (diff.mean(), diff.max())
+
+
+def test_fast_frames_give_the_same_lane_points(world: World, camera: Camera) -> None:
+    """Whole frames (blur, exposure, noise with the same seed) and the marking points extracted from them."""
+    from scipy.spatial import cKDTree
+
+    from lanebench.camera import BevSpec, BirdsEyeView
+    from lanebench.features.onboard import OnboardExtractor
+
+    extractor = OnboardExtractor(BirdsEyeView(camera, BevSpec()))
+    for i, (pose, mount) in enumerate(_views(world, camera)[:3]):
+        frames = [render_frame(world, camera, pose, mount=mount, rng=rng_for(0, "sensor", i), renderer=r) for r in RENDERERS]
+        diff = np.abs(frames[0].astype(int) - frames[1].astype(int))
+        assert diff.mean() < 0.02 and np.mean(diff > 1) < 1e-3, (diff.mean(), np.mean(diff > 1))
+        a, b = (extractor.extract(f).points for f in frames)
+        assert len(a) > 200 and abs(len(a) - len(b)) <= 0.01 * len(a)
+        for p, q in ((a, b), (b, a)):  # every point has a partner within a tenth of the BEV resolution
+            assert np.mean(cKDTree(q).query(p)[0] < 0.1 * BevSpec().resolution) > 0.99
+
+
 # ---------------------------------------------------------------- drive and odometry
 
 
@@ -200,8 +265,8 @@ def test_generated_recording_loads_with_matching_counts(tmp_path: Path) -> None:
 
 
 def test_same_seed_same_bytes_different_seed_different(tmp_path: Path) -> None:
-    a = generate_recording(SyntheticConfig(**FAST), tmp_path / "a", progress=False)
-    b = generate_recording(SyntheticConfig(**FAST), tmp_path / "b", progress=False)
+    a = generate_recording(SyntheticConfig(**FAST), tmp_path / "a", progress=False, workers=1)
+    b = generate_recording(SyntheticConfig(**FAST), tmp_path / "b", progress=False, workers=3)  # threads change no byte
     c = generate_recording(SyntheticConfig(**FAST, seed=1), tmp_path / "c", progress=False)
     for name in ("frames/000002.jpg", "map.png", "groundtruth.csv", "odometry.csv", "dataset.yaml"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
@@ -214,6 +279,8 @@ def test_config_is_validated_and_hashed() -> None:
         SyntheticConfig(track="figure8")
     with pytest.raises(ConfigError, match="dash_drop"):
         SyntheticConfig(dash_drop=1.5)
+    with pytest.raises(ConfigError, match="renderer"):
+        SyntheticConfig(renderer="raytrace")
     base = SyntheticConfig()
     assert recording_key(base) == recording_key(SyntheticConfig.from_dict(base.to_dict()))
     assert recording_key(base) != recording_key(SyntheticConfig(dash_drop=0.2))
@@ -223,7 +290,7 @@ def test_cached_recording_is_reused_and_never_left_half_written(tmp_path: Path, 
     cfg = SyntheticConfig(**FAST)
     real = gen.generate_recording
 
-    def broken(cfg: SyntheticConfig, out_dir: Path, *, progress: bool = True) -> Path:
+    def broken(cfg: SyntheticConfig, out_dir: Path, **kwargs: object) -> Path:
         (Path(out_dir) / "frames").mkdir(parents=True)
         (Path(out_dir) / "dataset.yaml").write_text("name: half\n")
         raise KeyboardInterrupt
@@ -243,3 +310,27 @@ def test_cached_recording_is_reused_and_never_left_half_written(tmp_path: Path, 
     monkeypatch.setattr(gen, "generate_recording", must_not_run)
     assert cached_recording(cfg, tmp_path) == path
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
+def test_max_frames_generates_a_prefix_that_never_stands_in_for_the_whole_run(tmp_path: Path) -> None:
+    cfg = SyntheticConfig(**{**FAST, "n_frames": None, "laps": 0.006})  # a run of a few frames, defined by laps
+    total = gen.run_length(cfg)
+    assert 3 < total < 10
+    first = cached_recording(cfg, tmp_path, progress=False, frames=2)
+    assert first.name == f"{recording_key(cfg)}-first2" and len(load_recording(first)) == 2
+    assert cached_recording(cfg, tmp_path, frames=1) == first  # a longer prefix serves a shorter request
+    whole = cached_recording(cfg, tmp_path, progress=False)  # the whole run is generated, not the prefix reused
+    assert whole.name == recording_key(cfg)
+    rec_p, rec_w = load_recording(first), load_recording(whole)
+    assert len(rec_w) == total
+    assert rec_p.extra["synthetic"]["frames_written"] == 2 and rec_w.extra["synthetic"]["frames_written"] == total
+    for name in ("frames/000000.jpg", "frames/000001.jpg", "map.png"):  # the prefix is the whole run's beginning
+        assert (first / name).read_bytes() == (whole / name).read_bytes(), name
+    assert np.array_equal(rec_p.groundtruth.poses, rec_w.groundtruth.poses[:2])
+    assert np.array_equal(rec_p.odometry.poses, rec_w.odometry.poses[:2])
+    wobble = [np.loadtxt(r / "truth" / "mount_wobble.csv", delimiter=",", skiprows=1, ndmin=2) for r in (first, whole)]
+    assert np.array_equal(wobble[0], wobble[1][:2])
+    assert cached_recording(cfg, tmp_path, frames=3) == whole  # once the whole run exists, every request uses it
+    assert cached_recording(cfg, tmp_path, frames=50) == whole
+    with pytest.raises(ConfigError, match="max_frames"):
+        cached_recording(replace(cfg, seed=5), tmp_path, frames=0)

@@ -48,6 +48,7 @@ world:
   vignetting: 0.25
   frame_format: jpg
   frame_jpeg_quality: 95
+  renderer: fast  # fast (homography warps) | exact (a ray per pixel; same picture within a grey level, ~10x slower)
   speed: 0.5
   fps: 30.0
   n_frames: null  # null = `laps` laps

@@ -1,8 +1,10 @@
-"""Onboard camera images by ray casting: each pixel's ray hits the floor, a box or a wall of the room.
+"""Onboard camera images: each pixel's ray hits the floor, a box or a wall of the room.
 
-Rays come from `Camera.pixel_rays` on the full pixel grid (so lens distortion is honoured) and are
-cached per camera; a per-frame mount wobble rotates the cached rays instead of recomputing them.
-The floor is sampled from the world's true ground texture with a mip level chosen per pixel.
+Two renderers give the same picture. `exact` casts every pixel's ray. `fast` (the default) warps the floor by one
+homography per mip band (`floor_warp`) and casts only the rays that may not meet the floor first (walls, boxes
+and a safety band around their outlines). Rays come from `Camera.pixel_rays` on the full pixel grid (so lens
+distortion is honoured) and are cached per camera; a per-frame mount wobble rotates the cached rays instead of
+recomputing them. The floor is sampled from the world's true ground texture with a mip level chosen per pixel.
 """
 
 from __future__ import annotations
@@ -16,19 +18,32 @@ import numpy as np
 from lanebench.camera import Camera, Mount
 from lanebench.world.clutter import Box
 from lanebench.world.photometric import Exposure, OnboardStyle, apply_optics_and_sensor
+from lanebench.world.plane_warp import (
+    pixel_from_world,
+    plane_from_pixel,
+    room_planes,
+    surface_labels,
+    texel_from_world,
+    warp_floor,
+)
 from lanebench.world.scene import World
 
+RENDERERS = ("fast", "exact")
 _FLOOR, _WALL, _BOX = 0, 1, 2
 _LIGHT = np.array([0.35, 0.25, 1.0]) / np.linalg.norm([0.35, 0.25, 1.0])  # ceiling lights, mostly overhead
 
 
 @dataclass(frozen=True, eq=False)
 class RayGrid:
-    """Per-pixel unit rays of a camera in the vehicle frame, plus the ground footprint used to pick mip levels."""
+    """Per-pixel unit rays of a camera in the vehicle frame, the ground footprint used to pick mip levels, and the
+    undistorted pixel coordinates the fast renderer's homographies act on."""
 
     camera: Camera
     rays: np.ndarray  # (H*W, 3) float32, vehicle frame, nominal mount
     footprint: np.ndarray  # (H, W) float32 metres of floor covered by one pixel (nominal mount)
+    undistorted: np.ndarray | None  # (H, W, 2) float32 undistorted pixel coordinates (None: no distortion)
+    raster_origin: np.ndarray  # undistorted (u, v) of pixel (0, 0) of the recast raster
+    raster_shape: tuple[int, int]  # (rows, cols) of the recast raster covering all undistorted pixels
 
 
 @lru_cache(maxsize=8)
@@ -43,7 +58,12 @@ def ray_grid(camera: Camera) -> RayGrid:
     du = np.linalg.norm(np.gradient(g, axis=1), axis=2)
     dv = np.linalg.norm(np.gradient(g, axis=0), axis=2)
     fp = np.sqrt(np.nan_to_num(du, nan=1.0) * np.nan_to_num(dv, nan=1.0)).astype(np.float32)
-    return RayGrid(camera, rays, fp)
+    if not k.distorted:
+        return RayGrid(camera, rays, fp, None, np.zeros(2), (k.height, k.width))
+    n = cv2.undistortPoints(uv.reshape(-1, 1, 2), k.K, np.array(k.distortion)).reshape(-1, 2)
+    und = (n * [k.fx, k.fy] + [k.cx, k.cy]).reshape(k.height, k.width, 2).astype(np.float32)
+    lo, hi = np.floor(und.reshape(-1, 2).min(axis=0)), np.ceil(und.reshape(-1, 2).max(axis=0))
+    return RayGrid(camera, rays, fp, und, lo, (int(hi[1] - lo[1]) + 1, int(hi[0] - lo[0]) + 1))
 
 
 def _mount_rotation_delta(nominal: Mount, actual: Mount) -> np.ndarray:
@@ -121,14 +141,20 @@ def _box_hits(
     return cand[hit], tmin.astype(np.float32), shade.astype(np.float32)
 
 
-def cast_rays(world: World, camera: Camera, pose: np.ndarray, mount: Mount | None = None) -> Hits:
-    """Cast all pixel rays of `camera` (optionally with the actual, wobbled mount) from the vehicle pose."""
+def cast_rays(
+    world: World, camera: Camera, pose: np.ndarray, mount: Mount | None = None, pixels: np.ndarray | None = None
+) -> Hits:
+    """Cast the pixel rays of `camera` (optionally with the actual, wobbled mount) from the vehicle pose.
+
+    pixels: flat pixel indices to cast (default all); each ray's result does not depend on which others are cast.
+    """
     grid = ray_grid(camera)
+    rays = grid.rays if pixels is None else grid.rays[pixels]
     m = mount or camera.mount
     rot = _mount_rotation_delta(camera.mount, m) if mount is not None else np.eye(3)
     cy, sy = np.cos(pose[2]), np.sin(pose[2])
     rot = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]) @ rot
-    d = grid.rays @ rot.T.astype(np.float32)
+    d = cv2.transform(rays.reshape(-1, 1, 3), rot).reshape(-1, 3)  # per ray, no BLAS threads (they stall under load)
     o = np.array([pose[0] + cy * m.x - sy * m.y, pose[1] + sy * m.x + cy * m.y, m.z])
     x0, x1, y0, y1 = world.room.bounds
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -158,13 +184,18 @@ def cast_rays(world: World, camera: Camera, pose: np.ndarray, mount: Mount | Non
 
 
 @lru_cache(maxsize=16)
-def _mip_bands(camera: Camera, resolution: float, n_levels: int) -> list[tuple[int, int, int, np.ndarray]]:
-    """Per mip level: (level, first row, end row, (rows, W, 1) blend weights) of the image rows that use it."""
+def _mip_weights(camera: Camera, resolution: float, n_levels: int) -> np.ndarray:
+    """(n_levels, H, W) float32 blend weight of each floor mip level per pixel, from the nominal footprint."""
     fp = ray_grid(camera).footprint
     lvl = np.clip(np.log2(np.maximum(fp / resolution, 1e-6)), 0, n_levels - 1)
+    return np.stack([np.clip(1.0 - np.abs(lvl - k), 0, 1).astype(np.float32) for k in range(n_levels)])
+
+
+@lru_cache(maxsize=16)
+def _mip_bands(camera: Camera, resolution: float, n_levels: int) -> list[tuple[int, int, int, np.ndarray]]:
+    """Per mip level: (level, first row, end row, (rows, W, 1) blend weights) of the image rows that use it."""
     bands = []
-    for k in range(n_levels):
-        w = np.clip(1.0 - np.abs(lvl - k), 0, 1).astype(np.float32)
+    for k, w in enumerate(_mip_weights(camera, resolution, n_levels)):
         rows = np.flatnonzero(w.max(axis=1) > 0)
         if len(rows):
             r0, r1 = int(rows[0]), int(rows[-1]) + 1
@@ -172,49 +203,121 @@ def _mip_bands(camera: Camera, resolution: float, n_levels: int) -> list[tuple[i
     return bands
 
 
-def _sample_floor(world: World, camera: Camera, xy: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Trilinear (mip-mapped) floor colour at world points xy; float32 (H, W, 3)."""
+def _remap_points(img: np.ndarray, u: np.ndarray, v: np.ndarray, border: int) -> np.ndarray:
+    """Bilinear samples (N, C) float32 of img at points (u, v), in rows short enough for cv2.remap's 16-bit indices."""
+    n, cols = len(u), 1024
+    rows = max(1, -(-n // cols))
+    mu, mv = np.zeros(rows * cols, np.float32), np.zeros(rows * cols, np.float32)
+    mu[:n], mv[:n] = u, v
+    out = cv2.remap(img, mu.reshape(rows, cols), mv.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=border)
+    return out.reshape(rows * cols, -1)[:n].astype(np.float32)
+
+
+def _sample_floor(world: World, camera: Camera, xy: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Trilinear (mip-mapped) floor colour (N, 3) float32 at world points xy seen by the given flat pixels."""
     g = world.ground.grid
-    u0 = ((xy[:, 0] - g.origin[0]) / g.resolution).astype(np.float32).reshape(shape)  # level-0 texel units (edge-based)
-    v0 = (g.height - (xy[:, 1] - g.origin[1]) / g.resolution).astype(np.float32).reshape(shape)
-    out = np.zeros((*shape, 3), np.float32)
-    for k, r0, r1, w in _mip_bands(camera, g.resolution, len(world.ground.levels)):
-        scale = np.float32(1.0 / 2**k)
-        img = cv2.remap(
-            world.ground.levels[k],
-            u0[r0:r1] * scale - 0.5,
-            v0[r0:r1] * scale - 0.5,
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REFLECT,
-        )
-        out[r0:r1] += w * img
+    u0 = ((xy[:, 0] - g.origin[0]) / g.resolution).astype(np.float32)  # level-0 texel units (edge-based)
+    v0 = (g.height - (xy[:, 1] - g.origin[1]) / g.resolution).astype(np.float32)
+    weights = _mip_weights(camera, g.resolution, len(world.ground.levels)).reshape(len(world.ground.levels), -1)
+    out = np.zeros((len(xy), 3), np.float32)
+    for k, level in enumerate(world.ground.levels):
+        w = weights[k, pixels]
+        used = np.flatnonzero(w > 0)
+        if len(used):
+            scale = np.float32(1.0 / 2**k)
+            img = _remap_points(level, u0[used] * scale - 0.5, v0[used] * scale - 0.5, cv2.BORDER_REFLECT)
+            out[used] += w[used, None] * img
     return out
 
 
-def _sample_walls(world: World, hits: Hits, shape: tuple[int, int]) -> np.ndarray:
-    """Wall texture colour at the wall hit points; float32 (H, W, 3)."""
+def _sample_walls(world: World, hits: Hits) -> np.ndarray:
+    """Wall texture colour (N, 3) float32 at wall hit points."""
     room = world.room
     p = room.perimeter_coordinate(hits.xyz[:, 0], hits.xyz[:, 1], hits.wall)
-    mu = (p / room.resolution - 0.5).astype(np.float32).reshape(shape)
-    mv = (room.texture.shape[0] - hits.xyz[:, 2] / room.resolution - 0.5).astype(np.float32).reshape(shape)
-    return cv2.remap(room.texture, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    mu = (p / room.resolution - 0.5).astype(np.float32)
+    mv = (room.texture.shape[0] - hits.xyz[:, 2] / room.resolution - 0.5).astype(np.float32)
+    return _remap_points(room.texture, mu, mv, cv2.BORDER_REPLICATE)
 
 
-def render_scene(world: World, camera: Camera, pose: np.ndarray, mount: Mount | None = None) -> np.ndarray:
+def shade_rays(world: World, camera: Camera, hits: Hits, pixels: np.ndarray) -> np.ndarray:
+    """Radiance (N, 3) float32 of cast rays: floor texture, wall texture or shaded box colour."""
+    out = np.zeros((len(pixels), 3), np.float32)
+    floor = np.flatnonzero(hits.kind == _FLOOR)
+    out[floor] = _sample_floor(world, camera, hits.xyz[floor, :2], pixels[floor])
+    wall = np.flatnonzero(hits.kind == _WALL)
+    if len(wall):
+        out[wall] = _sample_walls(world, _select(hits, wall))
+    box = np.flatnonzero(hits.kind == _BOX)
+    if len(box):
+        colours = np.array([b.bgr for b in world.clutter.boxes], np.float32)
+        out[box] = colours[hits.box_index[box]] * hits.box_shade[box, None]
+    return out
+
+
+def _select(hits: Hits, idx: np.ndarray) -> Hits:
+    """The hits of a subset of the rays."""
+    return Hits(hits.kind[idx], hits.xyz[idx], hits.wall[idx], hits.box_shade[idx], hits.box_index[idx])
+
+
+def sure_surfaces(world: World, camera: Camera, projection: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 per image pixel: 1 + index of the room plane it surely sees (0 floor, 1..4 walls), 0 = ray cast."""
+    grid = ray_grid(camera)
+    planes = room_planes(world.room.bounds)
+    labels = surface_labels(projection, planes, world.clutter.boxes, grid.raster_origin, grid.raster_shape)
+    if grid.undistorted is None:
+        return labels
+    local = grid.undistorted - grid.raster_origin.astype(np.float32)
+    return cv2.remap(labels, local[..., 0], local[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _undistorted_points(camera: Camera, pixels: np.ndarray) -> np.ndarray:
+    """(N, 1, 2) float32 undistorted pixel coordinates of flat pixel indices."""
+    grid = ray_grid(camera)
+    if grid.undistorted is not None:
+        return grid.undistorted.reshape(-1, 1, 2)[pixels]
+    w = camera.intrinsics.width
+    return np.column_stack([pixels % w, pixels // w]).astype(np.float32).reshape(-1, 1, 2)
+
+
+def _warp_walls(world: World, camera: Camera, projection: np.ndarray, labels: np.ndarray, img: np.ndarray) -> None:
+    """Wall colour of the pixels labelled as surely seeing a wall, by each wall's homography (in place)."""
+    room, walls = world.room, room_planes(world.room.bounds)[1:]
+    starts = np.concatenate([[0.0], np.cumsum([p.hi[0] for p in walls])])  # perimeter coordinate of each wall's start
+    r, top = room.resolution, room.texture.shape[0]
+    flat = labels.ravel()
+    for i, plane in enumerate(walls):
+        pixels = np.flatnonzero(flat == i + 2)
+        if len(pixels) == 0:
+            continue
+        texture_from_plane = np.array([[1.0 / r, 0.0, starts[i] / r - 0.5], [0.0, -1.0 / r, top - 0.5], [0.0, 0.0, 1.0]])
+        m = texture_from_plane @ plane_from_pixel(projection, plane)
+        uv = cv2.perspectiveTransform(_undistorted_points(camera, pixels), m).reshape(-1, 2)
+        img.reshape(-1, 3)[pixels] = _remap_points(room.texture, uv[:, 0], uv[:, 1], cv2.BORDER_REPLICATE)
+
+
+def render_scene(
+    world: World, camera: Camera, pose: np.ndarray, mount: Mount | None = None, renderer: str = "fast"
+) -> np.ndarray:
     """Noise-free radiance image (float32 BGR, 0..255) seen by `camera` at `pose` (with an optional actual mount)."""
     k = camera.intrinsics
-    shape = (k.height, k.width)
-    hits = cast_rays(world, camera, pose, mount)
-    img = _sample_floor(world, camera, hits.xyz[:, :2], shape)
-    kind = hits.kind.reshape(shape)
-    wall = kind == _WALL
-    if np.any(wall):
-        img[wall] = _sample_walls(world, hits, shape)[wall]
-    box = kind == _BOX
-    if np.any(box):
-        colours = np.array([b.bgr for b in world.clutter.boxes], np.float32)
-        idx = hits.box_index.reshape(shape)[box]
-        img[box] = colours[idx] * hits.box_shade.reshape(shape)[box][:, None]
+    if renderer == "exact":
+        img = np.zeros((k.height, k.width, 3), np.float32)
+        pixels = np.arange(k.height * k.width)
+    elif renderer == "fast":
+        g = world.ground.grid
+        projection = pixel_from_world(camera if mount is None else Camera(k, mount), pose)
+        labels = sure_surfaces(world, camera, projection)
+        floor_rows = np.flatnonzero((labels == 1).any(axis=1))
+        texel = texel_from_world(g) @ plane_from_pixel(projection, room_planes(world.room.bounds)[0])
+        bands = _mip_bands(camera, g.resolution, len(world.ground.levels))
+        first = int(floor_rows[0]) if len(floor_rows) else k.height
+        img = warp_floor(world.ground.levels, bands, texel, ray_grid(camera).undistorted, k.width, first)
+        _warp_walls(world, camera, projection, labels, img)
+        pixels = np.flatnonzero(labels.ravel() == 0)
+    else:
+        raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
+    hits = cast_rays(world, camera, pose, mount, pixels)
+    img.reshape(-1, 3)[pixels] = shade_rays(world, camera, hits, pixels)
     return img
 
 
@@ -227,9 +330,10 @@ def render_frame(
     exposure: Exposure | None = None,
     style: OnboardStyle | None = None,
     rng: np.random.Generator | None = None,
+    renderer: str = "fast",
 ) -> np.ndarray:
     """A camera frame (BGR uint8): scene radiance, then blur, vignetting, exposure and sensor noise (if rng given)."""
-    scene = render_scene(world, camera, pose, mount)
+    scene = render_scene(world, camera, pose, mount, renderer)
     return apply_optics_and_sensor(scene, exposure or Exposure(), style or OnboardStyle(), rng)
 
 

@@ -9,7 +9,9 @@ import os
 import shutil
 import tempfile
 import time
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -20,20 +22,20 @@ import yaml
 
 from lanebench.camera import Camera, Intrinsics, Mount
 from lanebench.errors import require
-from lanebench.recording import write_recording
+from lanebench.recording import Trajectory, write_recording
 from lanebench.world.aerial import AerialMap, AerialStyle, render_aerial
-from lanebench.world.camera_render import render_frame
+from lanebench.world.camera_render import RENDERERS, ray_grid, render_frame
 from lanebench.world.clutter import ClutterSpec
-from lanebench.world.drive import DriveSpec, Run, drive
+from lanebench.world.drive import DriveSpec, Run, drive, frame_count, lane_centre
 from lanebench.world.floor import FloorStyle
 from lanebench.world.markings import RoadSpec
 from lanebench.world.noise import rng_for
 from lanebench.world.photometric import Exposure, OnboardStyle
 from lanebench.world.scene import World, WorldSpec, build_world
 from lanebench.world.schedules import exposure_schedule, wobble_schedule, wobbled_mount
-from lanebench.world.track import TRACK_NAMES
+from lanebench.world.track import TRACK_NAMES, make_track
 
-GENERATOR_VERSION = "1"  # bump whenever the same config would render different bytes
+GENERATOR_VERSION = "2"  # bump whenever the same config would render different bytes (2: homography renderer)
 COMPLETE_MARKER = ".lanebench-complete"
 TRUTH_DIR = "truth"
 
@@ -91,6 +93,7 @@ class SyntheticConfig:
     vignetting: float = 0.25
     frame_format: str = "jpg"  # frames/*.jpg (like most cameras) or lossless png (about 6x larger)
     frame_jpeg_quality: int = 95
+    renderer: str = "fast"  # fast: homography warps of floor and walls; exact: a ray per pixel (same picture within 1 grey level)
     # the run
     speed: float = 0.5  # m/s
     fps: float = 30.0
@@ -118,6 +121,7 @@ class SyntheticConfig:
         require(0 <= self.map_jpeg_quality <= 100, "map_jpeg_quality", "must be within [0, 100]")
         require(self.frame_format in ("jpg", "png"), "frame_format", f"must be 'jpg' or 'png', got {self.frame_format!r}")
         require(1 <= self.frame_jpeg_quality <= 100, "frame_jpeg_quality", "must be within [1, 100]")
+        require(self.renderer in RENDERERS, "renderer", f"must be one of {', '.join(RENDERERS)}, got {self.renderer!r}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SyntheticConfig:
@@ -213,23 +217,54 @@ def camera_schedules(cfg: SyntheticConfig, n: int) -> tuple[list[Exposure], np.n
     return exposures, wobble_schedule(n, cfg.fps, cfg.wobble_deg, rng_for(cfg.seed, "wobble"))
 
 
+def run_length(cfg: SyntheticConfig) -> int:
+    """Frames of the configured run (n_frames, or enough for `laps` laps), without building the world."""
+    return frame_count(lane_centre(make_track(cfg.track), cfg.road()), cfg.drive_spec())
+
+
+def default_workers() -> int:
+    """Render threads: the cores this process may use, at most 4."""
+    return max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
+
+
 def frame_stream(
-    cfg: SyntheticConfig, world: World, run: Run, exposures: list[Exposure], wobble: np.ndarray
+    cfg: SyntheticConfig, world: World, run: Run, exposures: list[Exposure], wobble: np.ndarray, n: int, workers: int = 1
 ) -> Iterator[np.ndarray]:
-    """Onboard frames of the run, rendered one at a time (wobbled mount, exposure drift, sensor noise)."""
+    """The first n onboard frames of the run, in order (wobbled mount, exposure drift, sensor noise).
+
+    Frames are independent (each has its own random stream), so worker threads render them ahead of the
+    consumer; OpenCV and numpy release the GIL in the heavy calls. The bytes do not depend on `workers`.
+    """
     camera = cfg.camera()
     style = cfg.onboard_style()
-    for i in range(len(run.groundtruth)):
-        mount = wobbled_mount(camera.mount, wobble[i])
-        yield render_frame(
+    ray_grid(camera)  # build the shared per-camera caches once, before the threads start
+
+    def render(i: int) -> np.ndarray:
+        return render_frame(
             world,
             camera,
             run.groundtruth.pose(i),
-            mount=mount,
+            mount=wobbled_mount(camera.mount, wobble[i]),
             exposure=exposures[i],
             style=style,
             rng=rng_for(cfg.seed, "sensor", i),
+            renderer=cfg.renderer,
         )
+
+    if workers <= 1:
+        yield from (render(i) for i in range(n))
+        return
+    pool = ThreadPoolExecutor(workers, thread_name_prefix="lanebench-render")
+    try:
+        ahead: deque = deque()
+        for i in range(n):
+            ahead.append(pool.submit(render, i))
+            if len(ahead) > 2 * workers:  # bounded look-ahead keeps memory flat
+                yield ahead.popleft().result()
+        while ahead:
+            yield ahead.popleft().result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _progress(frames: Iterator[np.ndarray], total: int, desc: str, enabled: bool) -> Iterator[np.ndarray]:
@@ -263,68 +298,119 @@ def _write_truth(root: Path, cfg: SyntheticConfig, aerial: AerialMap, wobble: np
     }
 
 
-def generate_recording(cfg: SyntheticConfig, out_dir: Path | str, *, progress: bool = True) -> Path:
-    """Write a complete recording for cfg into out_dir (frames streamed one by one); returns out_dir."""
+def _prefix(traj: Trajectory, n: int) -> Trajectory:
+    """The first n poses of a trajectory."""
+    return Trajectory(traj.frame[:n], traj.timestamp[:n], traj.x[:n], traj.y[:n], traj.yaw[:n])
+
+
+def generate_recording(
+    cfg: SyntheticConfig, out_dir: Path | str, *, progress: bool = True, frames: int | None = None, workers: int | None = None
+) -> Path:
+    """Write the recording for cfg into out_dir (frames streamed); returns out_dir.
+
+    frames: write only the first `frames` frames of the configured run (the same bytes as those frames of the
+    whole run: the run, its schedules and each frame's noise are drawn for the whole run). workers: render
+    threads (default `default_workers()`); they change the speed, never the bytes.
+    """
     out = Path(out_dir)
-    world = build_world(cfg.world_spec())
-    aerial = render_aerial(world, cfg.aerial_style(), rng_for(cfg.seed, "aerial"))
-    run = simulate_run(cfg, world)
-    gt = run.groundtruth
-    exposures, wobble = camera_schedules(cfg, len(gt))
-    truth = _write_truth(out, cfg, aerial, wobble)
-    frames = _progress(frame_stream(cfg, world, run, exposures, wobble), len(gt), cfg.recording_name, progress)
-    write_recording(
-        out,
-        name=cfg.recording_name,
-        map_image=aerial.image,
-        resolution=aerial.grid.resolution,
-        origin=aerial.grid.origin,
-        camera=cfg.camera(),
-        frames=frames,
-        timestamps=gt.timestamp,
-        groundtruth=gt,
-        odometry=run.odometry,
-        initial_pose=gt.pose(0),
-        lane_width=cfg.lane_width,
-        frame_format=cfg.frame_format,
-        jpeg_quality=cfg.frame_jpeg_quality,
-        extra={
-            "synthetic": {
-                "generator_version": GENERATOR_VERSION,
-                "config_hash": config_hash(cfg),
-                "track": cfg.track,
-                "seed": cfg.seed,
+    previous_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # parallel over frames instead: OpenCV's own pool stalls when another process holds a core
+    try:
+        world = build_world(cfg.world_spec())
+        aerial = render_aerial(world, cfg.aerial_style(), rng_for(cfg.seed, "aerial"))
+        run = simulate_run(cfg, world)
+        total = len(run.groundtruth)
+        n = total if frames is None else min(int(frames), total)
+        require(n >= 1, "frames", f"must be >= 1, got {frames}")
+        gt, odometry = _prefix(run.groundtruth, n), _prefix(run.odometry, n)
+        exposures, wobble = camera_schedules(cfg, total)
+        truth = _write_truth(out, cfg, aerial, wobble[:n])
+        stream = frame_stream(cfg, world, run, exposures, wobble, n, workers or default_workers())
+        write_recording(
+            out,
+            name=cfg.recording_name,
+            map_image=aerial.image,
+            resolution=aerial.grid.resolution,
+            origin=aerial.grid.origin,
+            camera=cfg.camera(),
+            frames=_progress(stream, n, cfg.recording_name, progress),
+            timestamps=gt.timestamp,
+            groundtruth=gt,
+            odometry=odometry,
+            initial_pose=gt.pose(0),
+            lane_width=cfg.lane_width,
+            frame_format=cfg.frame_format,
+            jpeg_quality=cfg.frame_jpeg_quality,
+            extra={
+                "synthetic": {
+                    "generator_version": GENERATOR_VERSION,
+                    "config_hash": config_hash(cfg),
+                    "track": cfg.track,
+                    "seed": cfg.seed,
+                    "frames_written": n,
+                    "frames_in_run": total,
+                },
+                "truth": truth,
             },
-            "truth": truth,
-        },
-    )
+        )
+    finally:
+        cv2.setNumThreads(previous_threads)
     return out
 
 
-def is_complete(folder: Path, cfg: SyntheticConfig) -> bool:
-    """True if folder holds a finished recording of exactly this config (its marker names the config hash)."""
+def _marker(cfg: SyntheticConfig, frames: int | None) -> str:
+    """Content of the completion marker: the config hash, and for a prefix the number of frames it holds."""
+    return config_hash(cfg) if frames is None else f"{config_hash(cfg)} first {frames}"
+
+
+def is_complete(folder: Path, cfg: SyntheticConfig, frames: int | None = None) -> bool:
+    """True if folder holds a finished recording of exactly this config (its marker names the config hash),
+    of the whole run (frames None) or of exactly its first `frames` frames."""
     marker = folder / COMPLETE_MARKER
-    return marker.is_file() and marker.read_text().strip() == config_hash(cfg)
+    return marker.is_file() and marker.read_text().strip() == _marker(cfg, frames)
 
 
-def cached_recording(cfg: SyntheticConfig, cache_root: Path | str, *, progress: bool = True) -> Path:
-    """The recording for cfg under cache_root, generated on first use into a temp folder and renamed into place."""
+def _cached_prefix(root: Path, cfg: SyntheticConfig, frames: int) -> Path | None:
+    """The smallest finished prefix recording of cfg under root holding at least `frames` frames, if any."""
+    key = recording_key(cfg)
+    found = []
+    for p in root.glob(f"{key}-first*"):
+        n = p.name.removeprefix(f"{key}-first")
+        if n.isdigit() and int(n) >= frames and is_complete(p, cfg, int(n)):
+            found.append((int(n), p))
+    return min(found)[1] if found else None
+
+
+def cached_recording(cfg: SyntheticConfig, cache_root: Path | str, *, progress: bool = True, frames: int | None = None) -> Path:
+    """The recording for cfg under cache_root, generated on first use into a temp folder and renamed into place.
+
+    frames: only the first `frames` frames are needed. The whole run is used when it is cached; otherwise a
+    prefix recording `<key>-first<N>` is made (or reused) with N = frames. A prefix never stands in for the
+    whole run: its marker says how many frames it holds, and the whole run lives only under `<key>`.
+    """
     root = Path(cache_root)
     final = root / recording_key(cfg)
     if is_complete(final, cfg):
         return final
+    require(frames is None or frames >= 1, "dataset.max_frames", f"must be >= 1, got {frames}")
+    prefix = None if frames is None or frames >= run_length(cfg) else int(frames)
+    if prefix is not None:
+        found = _cached_prefix(root, cfg, prefix) if root.is_dir() else None
+        if found is not None:
+            return found
+        final = root / f"{final.name}-first{prefix}"
     root.mkdir(parents=True, exist_ok=True)
     _remove_stale_temps(root, final.name)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=root))
     try:
-        generate_recording(cfg, tmp, progress=progress)
-        (tmp / COMPLETE_MARKER).write_text(config_hash(cfg) + "\n")
-        if final.exists() and not is_complete(final, cfg):
+        generate_recording(cfg, tmp, progress=progress, frames=prefix)
+        (tmp / COMPLETE_MARKER).write_text(_marker(cfg, prefix) + "\n")
+        if final.exists() and not is_complete(final, cfg, prefix):
             shutil.rmtree(final)  # a folder without the marker was not made by us: never trust it
         try:
             os.rename(tmp, final)
         except OSError:
-            if not is_complete(final, cfg):  # lost a race to a concurrent generator only if it finished
+            if not is_complete(final, cfg, prefix):  # lost a race to a concurrent generator only if it finished
                 raise
             shutil.rmtree(tmp, ignore_errors=True)
     except BaseException:
