@@ -119,16 +119,28 @@ def contact_shadows(grid: Grid, clutter: Clutter, img: np.ndarray) -> None:
     img *= (1.0 - 0.45 * np.clip(1.6 * soft, 0, 1))[..., None]
 
 
-def paint_tape(grid: Grid, markings: list[Marking], style: FloorStyle, rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
-    """Blend the antialiased tape into the floor (in place); returns the exact label raster (0/1/2) of the grid."""
+@dataclass(frozen=True, eq=False)
+class Tape:
+    """The taped markings over the grid: antialiased coverage, worn tape colour and the exact label raster (0/1/2)."""
+
+    alpha: np.ndarray  # (H, W) float32 0..1
+    colour: np.ndarray  # (H, W, 3) float32
+    labels: np.ndarray  # (H, W) uint8
+
+
+def tape_layer(grid: Grid, markings: list[Marking], style: FloorStyle, rng: np.random.Generator) -> Tape:
+    """Rasterise the tape (independent of the floor under it, so it can be made while the floor is painted)."""
     cover, _ = rasterise_markings(markings, grid, antialias=True)
-    alpha = cover.astype(np.float32) / 255.0
     wear = 1.0 + style.tape_wear * fractal_field(grid.shape, (0.5 / grid.resolution, 0.05 / grid.resolution), (0.7, 0.5), rng)
     tape = np.asarray(style.tape_bgr, np.float32)[None, None, :] * wear[..., None]
-    img *= (1.0 - alpha)[..., None]
-    img += alpha[..., None] * tape
     _, exact = rasterise_markings(markings, grid, antialias=False)
-    return exact
+    return Tape(cover.astype(np.float32) / 255.0, tape, exact)
+
+
+def paint_tape(tape: Tape, img: np.ndarray) -> None:
+    """Blend the antialiased tape into the floor image (in place)."""
+    img *= (1.0 - tape.alpha)[..., None]
+    img += tape.alpha[..., None] * tape.colour
 
 
 def paint_cables(grid: Grid, clutter: Clutter, img: np.ndarray) -> None:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from lanebench.world.clutter import Clutter, ClutterSpec, place_clutter
-from lanebench.world.floor import FloorStyle, contact_shadows, paint_cables, paint_floor, paint_tape
+from lanebench.world.floor import FloorStyle, contact_shadows, paint_cables, paint_floor, paint_tape, tape_layer
 from lanebench.world.markings import Marking, RoadSpec, road_markings
 from lanebench.world.noise import rng_for
 from lanebench.world.raster import Grid
@@ -81,17 +82,23 @@ def _wall_dirt(grid: Grid, room_bounds: tuple[float, float, float, float], img: 
 
 
 def build_world(spec: WorldSpec) -> World:
-    """Build the whole scene deterministically from spec.seed (each component from its own random stream)."""
+    """Build the whole scene deterministically from spec.seed (each component from its own random stream).
+
+    The walls and the tape do not depend on the floor under them: a second thread makes them meanwhile.
+    """
     track = make_track(spec.track)
     markings = road_markings(track, spec.road, rng_for(spec.seed, "dash_drop"))
     clutter = place_clutter(track, spec.road, spec.clutter, rng_for(spec.seed, "clutter"))
     room_bounds = track.bounds(spec.road.half_width + spec.room_margin)
-    room = make_room(room_bounds, rng_for(spec.seed, "walls"))
     grid = Grid.covering(room_bounds, spec.ground_resolution, multiple=2 ** (MIP_LEVELS - 1))
-    floor = paint_floor(grid, spec.floor, rng_for(spec.seed, "floor"))
-    _wall_dirt(grid, room_bounds, floor)
-    contact_shadows(grid, clutter, floor)
-    paint_cables(grid, clutter, floor)
-    labels = paint_tape(grid, markings, spec.floor, rng_for(spec.seed, "tape"), floor)
-    image = np.clip(floor, 0, 255).astype(np.uint8)
-    return World(spec, track, markings, clutter, room, GroundTexture(grid, _mip_pyramid(image, MIP_LEVELS), labels))
+    with ThreadPoolExecutor(1, thread_name_prefix="lanebench-world") as pool:
+        room = pool.submit(make_room, room_bounds, rng_for(spec.seed, "walls"))
+        tape = pool.submit(tape_layer, grid, markings, spec.floor, rng_for(spec.seed, "tape"))
+        floor = paint_floor(grid, spec.floor, rng_for(spec.seed, "floor"))
+        _wall_dirt(grid, room_bounds, floor)
+        contact_shadows(grid, clutter, floor)
+        paint_cables(grid, clutter, floor)
+        paint_tape(tape.result(), floor)
+        image = np.clip(floor, 0, 255).astype(np.uint8)
+        ground = GroundTexture(grid, _mip_pyramid(image, MIP_LEVELS), tape.result().labels)
+        return World(spec, track, markings, clutter, room.result(), ground)
