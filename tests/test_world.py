@@ -186,8 +186,10 @@ def test_fast_renderer_labels_only_pixels_whose_ray_meets_that_surface_first(wor
     n_px = cam.intrinsics.width * cam.intrinsics.height
     saw_box = False
     for pose, mount in _views(world, cam):
-        labels = sure_surfaces(world, cam, pixel_from_world(Camera(cam.intrinsics, mount), pose)).ravel()
+        labels, in_view = sure_surfaces(world, cam, pixel_from_world(Camera(cam.intrinsics, mount), pose))
+        labels = labels.ravel()
         hits = cast_rays(world, cam, pose, mount)
+        assert set(np.unique(hits.box_index[hits.kind == 2])) <= set(in_view)  # boxes out of view are never hit
         expect = np.where(hits.kind == 0, 1, np.where(hits.kind == 1, 2 + hits.wall, 255))
         sure = labels > 0
         assert np.array_equal(labels[sure], expect[sure])

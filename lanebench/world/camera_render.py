@@ -9,6 +9,7 @@ recomputing them. The floor is sampled from the world's true ground texture with
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -142,11 +143,17 @@ def _box_hits(
 
 
 def cast_rays(
-    world: World, camera: Camera, pose: np.ndarray, mount: Mount | None = None, pixels: np.ndarray | None = None
+    world: World,
+    camera: Camera,
+    pose: np.ndarray,
+    mount: Mount | None = None,
+    pixels: np.ndarray | None = None,
+    boxes: Sequence[int] | None = None,
 ) -> Hits:
     """Cast the pixel rays of `camera` (optionally with the actual, wobbled mount) from the vehicle pose.
 
     pixels: flat pixel indices to cast (default all); each ray's result does not depend on which others are cast.
+    boxes: indices of the boxes that can be in view (default all; the others are not tested).
     """
     grid = ray_grid(camera)
     rays = grid.rays if pixels is None else grid.rays[pixels]
@@ -171,8 +178,8 @@ def cast_rays(
     box_shade = np.ones(len(t), np.float32)
     box_index = np.full(len(t), -1, np.int16)
     reach = t * np.hypot(d[:, 0], d[:, 1])
-    for i, b in enumerate(world.clutter.boxes):
-        idx, tb, shade = _box_hits(b, o, d, t, reach)
+    for i in range(len(world.clutter.boxes)) if boxes is None else boxes:
+        idx, tb, shade = _box_hits(world.clutter.boxes[i], o, d, t, reach)
         if len(idx):
             t[idx] = tb
             reach[idx] = tb * np.hypot(d[idx, 0], d[idx, 1])
@@ -259,15 +266,17 @@ def _select(hits: Hits, idx: np.ndarray) -> Hits:
     return Hits(hits.kind[idx], hits.xyz[idx], hits.wall[idx], hits.box_shade[idx], hits.box_index[idx])
 
 
-def sure_surfaces(world: World, camera: Camera, projection: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 per image pixel: 1 + index of the room plane it surely sees (0 floor, 1..4 walls), 0 = ray cast."""
+def sure_surfaces(world: World, camera: Camera, projection: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """((H, W) uint8 per image pixel: 1 + index of the room plane it surely sees (0 floor, 1..4 walls), 0 = ray cast;
+    indices of the boxes that may be in view)."""
     grid = ray_grid(camera)
     planes = room_planes(world.room.bounds)
-    labels = surface_labels(projection, planes, world.clutter.boxes, grid.raster_origin, grid.raster_shape)
+    labels, boxes = surface_labels(projection, planes, world.clutter.boxes, grid.raster_origin, grid.raster_shape)
     if grid.undistorted is None:
-        return labels
+        return labels, boxes
     local = grid.undistorted - grid.raster_origin.astype(np.float32)
-    return cv2.remap(labels, local[..., 0], local[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    labels = cv2.remap(labels, local[..., 0], local[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return labels, boxes
 
 
 def _undistorted_points(camera: Camera, pixels: np.ndarray) -> np.ndarray:
@@ -302,11 +311,11 @@ def render_scene(
     k = camera.intrinsics
     if renderer == "exact":
         img = np.zeros((k.height, k.width, 3), np.float32)
-        pixels = np.arange(k.height * k.width)
+        pixels, boxes = np.arange(k.height * k.width), None
     elif renderer == "fast":
         g = world.ground.grid
         projection = pixel_from_world(camera if mount is None else Camera(k, mount), pose)
-        labels = sure_surfaces(world, camera, projection)
+        labels, boxes = sure_surfaces(world, camera, projection)
         floor_rows = np.flatnonzero((labels == 1).any(axis=1))
         texel = texel_from_world(g) @ plane_from_pixel(projection, room_planes(world.room.bounds)[0])
         bands = _mip_bands(camera, g.resolution, len(world.ground.levels))
@@ -316,7 +325,7 @@ def render_scene(
         pixels = np.flatnonzero(labels.ravel() == 0)
     else:
         raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
-    hits = cast_rays(world, camera, pose, mount, pixels)
+    hits = cast_rays(world, camera, pose, mount, pixels, boxes)
     img.reshape(-1, 3)[pixels] = shade_rays(world, camera, hits, pixels)
     return img
 

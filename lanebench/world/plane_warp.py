@@ -198,21 +198,25 @@ def _fill(raster: np.ndarray, polygon: np.ndarray, origin: np.ndarray, value: in
 
 def surface_labels(
     projection: np.ndarray, planes: Sequence[Plane], boxes: Sequence[Box], origin: np.ndarray, shape: tuple[int, int]
-) -> np.ndarray:
-    """uint8 raster over undistorted pixels (pixel (0, 0) at origin): 1 + i where the ray surely meets planes[i]
-    first, 0 where it needs the ray cast (near an outline, or a box may be in the way)."""
+) -> tuple[np.ndarray, list[int]]:
+    """(uint8 raster over undistorted pixels (pixel (0, 0) at origin): 1 + i where the ray surely meets planes[i]
+    first, 0 where it needs the ray cast (near an outline, or a box may be in the way); indices of the boxes in view)."""
     corners, rect = _rect(origin, shape, 2.0 * RECAST_MARGIN_PX)
     labels = np.zeros(shape, np.uint8)
     for i, plane in enumerate(planes):
         lines = plane_lines(plane_from_pixel(projection, plane), plane, RECAST_MARGIN_PX)
         _fill(labels, clip_convex(corners, lines), origin, i + 1)
     blocked = np.zeros(shape, np.uint8)
-    for box in boxes:
+    in_view = []
+    for i, box in enumerate(boxes):
         outline = box_outline(box, projection)
-        if outline is not None:
-            hull = cv2.convexHull(outline.astype(np.float32)).reshape(-1, 2).astype(np.float64)
-            _fill(blocked, clip_convex(hull, rect), origin, 1)
-    if blocked.any():
+        if outline is None:
+            continue
+        hull = clip_convex(cv2.convexHull(outline.astype(np.float32)).reshape(-1, 2).astype(np.float64), rect)
+        if len(hull) >= 3:
+            _fill(blocked, hull, origin, 1)
+            in_view.append(i)
+    if in_view:
         r = int(np.ceil(RECAST_MARGIN_PX))
         labels[cv2.dilate(blocked, np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0] = 0
-    return labels
+    return labels, in_view
