@@ -315,10 +315,16 @@ def test_cached_recording_is_reused_and_never_left_half_written(tmp_path: Path, 
 
 
 def test_max_frames_generates_a_prefix_that_never_stands_in_for_the_whole_run(tmp_path: Path) -> None:
-    cfg = SyntheticConfig(**{**FAST, "n_frames": None, "laps": 0.006})  # a run of a few frames, defined by laps
+    from omegaconf import OmegaConf
+
+    from lanebench.datasets import load_dataset
+
+    world = {**FAST, "n_frames": None, "laps": 0.006}  # a run of a few frames, defined by laps
+    cfg = SyntheticConfig(**world)
     total = gen.run_length(cfg)
     assert 3 < total < 10
-    first = cached_recording(cfg, tmp_path, progress=False, frames=2)
+    dataset = OmegaConf.create({"kind": "synthetic", "cache_dir": str(tmp_path), "max_frames": 2, "world": world})
+    first = load_dataset(dataset, progress=False).root  # dataset.max_frames=2 generates two frames only
     assert first.name == f"{recording_key(cfg)}-first2" and len(load_recording(first)) == 2
     assert cached_recording(cfg, tmp_path, frames=1) == first  # a longer prefix serves a shorter request
     whole = cached_recording(cfg, tmp_path, progress=False)  # the whole run is generated, not the prefix reused
