@@ -180,8 +180,9 @@ def _views(world: World, camera: Camera) -> list[tuple[np.ndarray, object]]:
 
 
 @pytest.mark.parametrize("distortion", [(0.0, 0.0, 0.0, 0.0, 0.0), (-0.28, 0.09, 0.0005, -0.0004, 0.0)])
-def test_fast_renderer_labels_only_pixels_whose_ray_meets_that_surface_first(world: World, camera: Camera, distortion) -> None:
-    """The homography path may warp a pixel only if the exact ray cast agrees (floor or that wall, never a box)."""
+def test_fast_renderer_draws_the_exact_picture(world: World, camera: Camera, distortion: tuple) -> None:
+    """The homography path warps a pixel only if the exact ray cast agrees (floor or that wall, never a box), and its
+    radiance matches the ray per pixel: mean |diff| < 0.01 grey level, 99.9 % within 1 level, none above 2."""
     cam = replace(camera, intrinsics=replace(camera.intrinsics, distortion=distortion))
     n_px = cam.intrinsics.width * cam.intrinsics.height
     saw_box = False
@@ -189,24 +190,15 @@ def test_fast_renderer_labels_only_pixels_whose_ray_meets_that_surface_first(wor
         labels, in_view = sure_surfaces(world, cam, pixel_from_world(Camera(cam.intrinsics, mount), pose))
         labels = labels.ravel()
         hits = cast_rays(world, cam, pose, mount)
-        assert set(np.unique(hits.box_index[hits.kind == 2])) <= set(in_view)  # boxes out of view are never hit
         expect = np.where(hits.kind == 0, 1, np.where(hits.kind == 1, 2 + hits.wall, 255))
         sure = labels > 0
         assert np.array_equal(labels[sure], expect[sure])
+        assert set(np.unique(hits.box_index[hits.kind == 2])) <= set(in_view)  # boxes out of view are never hit
         saw_box |= bool(np.any(hits.kind == 2))
         assert np.count_nonzero(~sure & (hits.kind != 2)) < 0.03 * n_px  # besides boxes only thin outlines are cast
-    assert saw_box
-
-
-@pytest.mark.parametrize("distortion", [(0.0, 0.0, 0.0, 0.0, 0.0), (-0.28, 0.09, 0.0005, -0.0004, 0.0)])
-def test_fast_renderer_draws_the_exact_picture(world: World, camera: Camera, distortion) -> None:
-    """Fast (homography) vs exact (ray per pixel) radiance: mean |diff| < 0.01 grey level, none above 2 levels."""
-    cam = replace(camera, intrinsics=replace(camera.intrinsics, distortion=distortion))
-    for pose, mount in _views(world, cam):
-        exact = render_scene(world, cam, pose, mount, renderer="exact")
-        fast = render_scene(world, cam, pose, mount, renderer="fast")
-        diff = np.abs(fast - exact)
+        diff = np.abs(render_scene(world, cam, pose, mount, renderer="fast") - render_scene(world, cam, pose, mount, "exact"))
         assert diff.mean() < 0.01 and np.percentile(diff, 99.9) <= 1.0 and diff.max() <= 2.0, (diff.mean(), diff.max())
+    assert saw_box
 
 
 def test_fast_frames_give_the_same_lane_points(world: World, camera: Camera) -> None:
