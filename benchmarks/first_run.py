@@ -178,9 +178,10 @@ def main() -> None:
     out = "\n".join(text)
     print(out)
     if args.out:
+        command = " ".join(["python benchmarks/first_run.py", *sys.argv[1:]])
         args.out.write_text(
             "# First run: generation of the default recording and the first `python -m lanebench`\n\n"
-            f"Regenerate: `python benchmarks/first_run.py --out {args.out}`\n\n{out}\n"
+            f"Regenerate: `{command}` (the baseline tree: `git archive e782011 | tar -x -C DIR`)\n\n{out}\n"
         )
 
 
