@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -98,8 +99,8 @@ def paper_extractor(pipe: Pipeline) -> OnboardExtractor:
     return OnboardExtractor(pipe.extractor.bev, replace(s, polyfit=replace(s.polyfit, enabled=True)))
 
 
-def main() -> None:
-    args = parser(__doc__, "outputs/experiments/measurement").parse_args()
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parser(__doc__, "outputs/experiments/measurement").parse_args(argv)
     tracks = TRACKS[:1] if args.smoke else TRACKS
     amplitudes = (0.0, 1.5) if args.smoke else AMPLITUDES
     world = ("dataset.world.fps=3", "dataset.world.n_frames=12") if args.smoke else ("dataset.world.fps=3",)

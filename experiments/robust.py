@@ -13,6 +13,7 @@ each part of the robust tracker off in turn. Writes results/robust.md, robust_ab
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -63,13 +64,15 @@ def row(summary: dict, table: pd.DataFrame) -> dict:
     }
 
 
-def main() -> None:
-    args = parser(__doc__, "outputs/experiments/robust").parse_args()
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parser(__doc__, "outputs/experiments/robust").parse_args(argv)
     runs = runs_dir(args, "robust")
     world = ("dataset.world.n_frames=30",) if args.smoke else ()
-    rates = (30.0, 10.0)
+    rates = (10.0,) if args.smoke else (30.0, 10.0)
+    tracks = (TRACKS[0], *UNSEEN) if args.smoke else TRACKS + UNSEEN
+    ablations = dict(list(ABLATIONS.items())[:3]) if args.smoke else ABLATIONS
     rows = []
-    for track in TRACKS + UNSEEN:
+    for track in tracks:
         for fps in rates:
             for name, overrides in VARIANTS.items():
                 base = ("dataset=synthetic", f"dataset.world.track={track}", f"dataset.world.fps={fps:g}", *world)
@@ -92,7 +95,7 @@ def main() -> None:
 
     ablation = []
     track, fps = ("kidney", 10.0)
-    for name, overrides in ABLATIONS.items():
+    for name, overrides in ablations.items():
         base = ("dataset=synthetic", f"dataset.world.track={track}", f"dataset.world.fps={fps:g}", *world)
         out = runs / "ablation" / name.replace(" ", "_").replace("(", "").replace(")", "").replace("/", "-").replace("'", "")
         robust = ("localizer=robust", "localizer.motion=constant_velocity")
