@@ -202,10 +202,11 @@ def _log_frame(
 
     gt = rec.groundtruth.pose(i) if rec.groundtruth is not None else None
     scalars = {k: float(v) for k, v in row.items() if k.startswith(("nn_rmse", "time_", "fitness")) and v == v}
-    flags = {"failed": est.status != "ok"}
-    if gt is not None:
-        errors = frame_errors(est.pose[None], gt[None], None, SuccessCriteria()).iloc[0]
+    flags = {}
+    if gt is not None:  # failed = misses the success bounds; lane_flip needs the recording's lane width
+        errors = frame_errors(est.pose[None], gt[None], rec.lane_width, SuccessCriteria()).iloc[0]
         scalars.update({k: float(errors[k]) for k in ("position_error_m", "lateral_error_m", "heading_error_deg")})
+        flags = {"failed": not bool(errors["success"]), "lane_flip": bool(errors["lane_flip"])}
     logger.log_frame(
         FrameLog(
             frame=i,
@@ -222,6 +223,8 @@ def _log_frame(
             groundtruth=gt,
             scalars=scalars,
             flags=flags,
+            status="ok" if est.status == "ok" else "flagged",  # the paper localizer only accepts or flags
+            text=None if est.status == "ok" else {"localizer status": est.status},
         )
     )
 

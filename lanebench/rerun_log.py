@@ -1,8 +1,11 @@
 """Write one Rerun ``.rrd`` recording per localization run, straight to a file (no viewer is spawned).
 
-Open a run with ``rerun run.rrd``; the file carries a default blueprint (map view, camera, BEV,
-time series). Timelines: ``frame`` (sequence, the frame index) and ``time`` (the frame
-timestamp: a duration in seconds, or a Unix timestamp when the first one is later than 1973).
+Open a run with ``rerun run.rrd``; the file carries a default blueprint that tells the story
+without clicking: the map (estimated trajectory coloured by frame status, true trajectory,
+ROI, clouds, uncertainty), under it the frame's numbers as text, and camera, BEV and time
+series with failures, lane flips and non-ok statuses marked. Timelines: ``frame`` (sequence,
+the frame index) and ``time`` (the frame timestamp: a duration in seconds, or a Unix timestamp
+when the first one is later than 1973).
 
 Entity paths (stable; everything under ``world`` is in world metres, REP-103, y up):
 
@@ -14,9 +17,13 @@ Entity paths (stable; everything under ``world`` is in world metres, REP-103, y 
 ``world/roi/box``                 ``LineStrips2D``: closed ROI rectangle, amber
 ``world/aligned``                 ``Points2D``: source points placed by the estimate, white
 ``world/initial_guesses``         ``Arrows2D``: initial poses tried this frame, red
-``world/estimate``                ``Arrows2D``: estimated pose, green
+``world/estimate``                ``Arrows2D``: estimated pose, in its status colour
+``world/estimate/covariance``     ``LineStrips2D``: 2-sigma xy ellipse of the pose covariance
+``world/hypotheses``              ``Arrows2D``: global-search candidates, width and alpha by weight
+``world/particles``               ``Points2D``: particle positions (subsampled), orange
 ``world/groundtruth``             ``Arrows2D``: true pose, blue (cleared when unknown)
-``world/trajectory/estimate``     ``LineStrips2D`` children ``history`` + ``recent``, green
+``world/trajectory/estimate``     children ``history`` + ``recent``: ``LineStrips2D`` coloured by
+                                  frame status, plus ``Points2D`` dots at the non-ok frames
 ``world/trajectory/groundtruth``  ``LineStrips2D`` children ``history`` + ``recent``, blue
 ``camera/image``                  ``EncodedImage`` (JPEG) onboard image
 ``bev/image``                     ``EncodedImage`` (JPEG) bird's-eye view
@@ -27,7 +34,14 @@ Entity paths (stable; everything under ``world`` is in world metres, REP-103, y 
 ``vehicle/heading``               static ``Arrows2D``: vehicle +x axis
 ``metrics/<name>``                ``Scalars`` (a ``/`` in a name nests, e.g. ``metrics/time_ms/icp``)
 ``flags/<name>``                  ``Scalars`` 0/1
+``events/<name>``                 ``Scalars`` drawn as markers (``SeriesPoints``) at frames where a
+                                  flag is true or the status is not ok, placed on the first series
+                                  of the first time-series tab that has a value at that frame
+``summary``                       ``TextDocument`` (markdown): the frame's status and numbers
 ================================  ==============================================================
+
+Frame statuses and their colours are :data:`STATUS_COLORS` (an unknown status gets the
+``flagged`` colour); event marker styles are :data:`EVENT_STYLES`.
 
 *y*: Rerun 2-D views draw +y downwards. All ``world/**`` data is logged in true world metres
 (y up) and the static transform on ``world`` mirrors y, so in the map view (space origin ``/``)
@@ -64,10 +78,49 @@ ROI_BOX_COLOR = (255, 190, 0)
 ALIGNED_COLOR = (245, 245, 245)
 SOURCE_COLOR = (245, 245, 245)
 GUESS_COLOR = (230, 30, 30)
-ESTIMATE_COLOR = (40, 210, 60)
 GROUNDTRUTH_COLOR = (40, 110, 255)
+HYPOTHESIS_COLOR = (0, 215, 235)
+PARTICLE_COLOR = (255, 140, 0, 150)
 LANE_CLASS_COLOR = (255, 0, 255, 255)
 MAP_BACKGROUND = (135, 135, 135)
+
+# Frame status -> colour of the estimate arrow, its trajectory segment and its ellipse (the one palette).
+STATUS_COLORS: dict[str, tuple[int, int, int]] = {
+    "ok": (40, 210, 60),  # green
+    "degenerate": (255, 150, 0),  # orange: constrained in some directions only (e.g. along a straight)
+    "searching": (0, 215, 235),  # cyan: global search running
+    "lost": (235, 20, 20),  # red: no usable estimate
+    "flagged": (225, 40, 225),  # magenta: the localizer distrusts its own estimate (also any unknown status)
+    "unreadable": (120, 70, 30),  # brown: the frame could not be read or used
+}
+ESTIMATE_COLOR = STATUS_COLORS["ok"]
+
+
+@dataclass(frozen=True)
+class EventStyle:
+    """How an event is marked on the time series."""
+
+    color: tuple[int, int, int]
+    marker: str  # a rerun MarkerShape name
+    size: float = 6.0
+
+
+# Flag or status name -> marker on the time series (statuses not listed use their status colour).
+EVENT_STYLES: dict[str, EventStyle] = {
+    "failed": EventStyle((235, 20, 20), "Cross", 7.0),
+    "lane_flip": EventStyle((150, 60, 230), "Diamond", 7.0),
+}
+SUMMARY_SCALARS: tuple[tuple[str, str, str], ...] = (  # (scalar name, label, unit) shown in the text panel
+    ("position_error_m", "position error", "m"),
+    ("lateral_error_m", "lateral", "m"),
+    ("heading_error_deg", "heading", "deg"),
+    ("nn_rmse_px", "NN RMSE", "px"),
+    ("nn_rmse_m", "NN RMSE", "m"),
+    ("fitness", "fitness", ""),
+    ("time_total_ms", "time", "ms"),
+)
+ELLIPSE_SIGMA = 2.0  # covariance ellipse drawn at this many standard deviations
+ELLIPSE_SEGMENTS = 64
 
 EPOCH_THRESHOLD_S = 1e8  # timestamps above this (1973-03) are taken as Unix seconds
 
@@ -98,32 +151,68 @@ class FrameLog:
     estimate: np.ndarray  # (3,) estimated pose
     groundtruth: np.ndarray | None  # (3,) true pose if known
     scalars: dict[str, float | None] = field(default_factory=dict)  # NaN / None skipped
-    flags: dict[str, bool] = field(default_factory=dict)
+    flags: dict[str, bool] = field(default_factory=dict)  # true flags are also marked on the time series
+    status: str = "ok"  # ok | degenerate | lost | flagged | searching | unreadable (see STATUS_COLORS)
+    covariance: np.ndarray | None = None  # 3x3 pose covariance (x, y, yaw), world frame: 2-sigma xy ellipse
+    hypotheses: np.ndarray | None = None  # Hx3 candidate poses of a global search
+    hypothesis_weights: np.ndarray | None = None  # (H,) their normalized scores (arrow width and alpha)
+    particles: np.ndarray | None = None  # Px3 particle poses (particle filter), drawn subsampled
+    text: dict[str, str | float] | None = None  # extra key/values for the text panel
+
+
+def status_color(status: str) -> tuple[int, int, int]:
+    """The colour of a frame status; an unknown status is shown as flagged."""
+    return STATUS_COLORS.get(status, STATUS_COLORS["flagged"])
+
+
+def event_style(name: str) -> EventStyle:
+    """Marker style of an event: EVENT_STYLES, else a square in the status colour."""
+    return EVENT_STYLES.get(name) or EventStyle(status_color(name), "Square")
 
 
 @dataclass
 class _Trail:
-    """A growing polyline logged as a rarely re-logged history plus a short recent tail."""
+    """A growing polyline logged as a rarely re-logged history plus a short recent tail.
+
+    Each point has a colour (the segment ending there is drawn in it); points whose colour is
+    not ``base`` also get a dot, so that a single odd frame stays visible on a long trail.
+    """
 
     path: str
     block: int
+    base: tuple[int, int, int]
     points: list[tuple[float, float]] = field(default_factory=list)
+    colors: list[tuple[int, int, int]] = field(default_factory=list)
     split: int = 0  # points[:split + 1] is the history, points[split:] the recent tail
 
     def append(self, rec: rr.RecordingStream, x: float, y: float, color: tuple[int, int, int]) -> None:
         """Add a pose position and log the pieces that changed."""
         self.points.append((x, y))
+        self.colors.append(color)
         if len(self.points) - 1 - self.split >= self.block:
             self.split = len(self.points) - 1
-            rec.log(f"{self.path}/history", _strip(self.points[: self.split + 1], color))
-        rec.log(f"{self.path}/recent", _strip(self.points[self.split :], color))
+            rec.log(f"{self.path}/history", *self._piece(0, self.split + 1))
+        rec.log(f"{self.path}/recent", *self._piece(self.split, len(self.points)))
 
-
-def _strip(points: Sequence[tuple[float, float]], color: tuple[int, int, int]) -> rr.LineStrips2D:
-    """One line strip with a constant on-screen width."""
-    return rr.LineStrips2D(
-        [np.asarray(points, dtype=np.float32)], colors=[color], radii=rr.Radius.ui_points(1.2), draw_order=25.0
-    )
+    def _piece(self, start: int, stop: int) -> tuple[rr.LineStrips2D, rr.Points2D]:
+        """Points[start:stop] as one strip per run of equal colour, and dots at the off-base points."""
+        pts = np.asarray(self.points[start:stop], dtype=np.float32)
+        cols = self.colors[start:stop]
+        strips, strip_colors = [], []
+        i = 1
+        while i < len(pts):  # segment k (points k-1 -> k) has colour cols[k]
+            j = i
+            while j + 1 < len(pts) and cols[j + 1] == cols[i]:
+                j += 1
+            strips.append(pts[i - 1 : j + 1])
+            strip_colors.append(cols[i])
+            i = j + 1
+        odd = [k for k, c in enumerate(cols) if c != self.base]
+        lines = rr.LineStrips2D(strips, colors=strip_colors, radii=rr.Radius.ui_points(1.2), draw_order=25.0)
+        dots = rr.Points2D(
+            pts[odd].reshape(-1, 2), colors=[cols[k] for k in odd], radii=rr.Radius.ui_points(3.0), draw_order=26.0
+        )
+        return lines, dots
 
 
 def _xy(a: np.ndarray | None) -> np.ndarray:
@@ -145,6 +234,58 @@ def _poses(a: np.ndarray | None) -> np.ndarray:
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"expected a (3,) pose or Kx3 poses (x, y, yaw), got shape {p.shape}")
     return p[np.all(np.isfinite(p), axis=1)]
+
+
+def ellipse(
+    mean_xy: np.ndarray, covariance: np.ndarray, sigma: float = ELLIPSE_SIGMA, segments: int = ELLIPSE_SEGMENTS
+) -> np.ndarray:
+    """Closed (segments + 1)x2 polyline of the sigma-ellipse of the xy block of a 3x3 (x, y, yaw) covariance."""
+    c = np.asarray(covariance, dtype=np.float64)
+    if c.shape != (3, 3) or not np.all(np.isfinite(c)):
+        raise ValueError(f"expected a finite 3x3 pose covariance (x, y, yaw), got shape {c.shape}")
+    xy = 0.5 * (c[:2, :2] + c[:2, :2].T)
+    vals, vecs = np.linalg.eigh(xy)
+    if vals[0] < -1e-9 * max(1.0, abs(vals[1])):
+        raise ValueError(f"pose covariance is not positive semi-definite (xy eigenvalues {vals.tolist()})")
+    t = np.linspace(0.0, 2.0 * math.pi, segments + 1)
+    circle = np.column_stack([np.cos(t), np.sin(t)])
+    return np.asarray(mean_xy, dtype=np.float64)[:2] + sigma * (circle * np.sqrt(np.clip(vals, 0.0, None))) @ vecs.T
+
+
+def _hypotheses(poses: np.ndarray, weights: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Hx3 hypothesis poses (finite rows) and their weights scaled to a maximum of 1 (uniform when not given)."""
+    p = np.asarray(poses, dtype=np.float64)
+    p = np.atleast_2d(p) if p.size else p.reshape(0, 3)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"expected Hx3 hypotheses (x, y, yaw), got shape {p.shape}")
+    w = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+    if len(w) != len(p) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"hypothesis_weights must be {len(p)} finite values >= 0, got {w.tolist()[:8]}")
+    keep = np.all(np.isfinite(p), axis=1)
+    p, w = p[keep], w[keep]
+    top = w.max() if len(w) else 0.0
+    return p, (w / top if top > 0 else np.ones(len(p)))
+
+
+def _fmt(value: str | float) -> str:
+    """A text-panel value: numbers with 4 significant digits."""
+    if isinstance(value, str):
+        return value
+    v = float(value)
+    return "n/a" if not math.isfinite(v) else f"{v:.4g}"
+
+
+def summary_markdown(f: FrameLog) -> str:
+    """The text panel of one frame: status, events, errors, RMSE, then the caller's extra text."""
+    head = [f"**frame {f.frame}**", f"t = {f.timestamp:.2f} s" if math.isfinite(f.timestamp) else "", f"status **{f.status}**"]
+    head += [f"**{name.replace('_', ' ')}**" for name, on in f.flags.items() if on]
+    numbers = []
+    for key, label, unit in SUMMARY_SCALARS:
+        value = f.scalars.get(key)
+        if value is not None and math.isfinite(float(value)):
+            numbers.append(f"{label} {_fmt(value)}{' ' + unit if unit else ''}")
+    extra = [f"{k}: {_fmt(v)}" for k, v in (f.text or {}).items()]
+    return "\n\n".join(" · ".join(p for p in part if p) for part in (head, numbers, extra) if part)
 
 
 def _subsample(pts: np.ndarray, max_points: int, seed: int = 0) -> np.ndarray:
@@ -178,6 +319,52 @@ def _view_filter(names: Sequence[str]) -> list[str]:
     return out
 
 
+def default_blueprint(
+    map_extent: tuple[float, float, float, float],
+    *,
+    bev_with_vehicle: bool = True,  # BEV image and vehicle points in one view (needs a BevSpec), else two tabs
+    metric_groups: Mapping[str, Sequence[str]] = DEFAULT_METRIC_GROUPS,
+) -> rrb.Blueprint:
+    """The default layout: (map over the frame's text) | (camera, BEV) over tabs of time series; side panels folded."""
+    x_min, x_max, y_min, y_max = map_extent
+    pad = 0.03 * max(x_max - x_min, y_max - y_min)
+    map_view = rrb.Spatial2DView(
+        name="map",
+        origin="/",
+        contents=["+ /world/**"],
+        background=MAP_BACKGROUND,
+        # View coordinates are after the y mirror on /world, hence -y.
+        visual_bounds=rrb.VisualBounds2D(x_range=[x_min - pad, x_max + pad], y_range=[-y_max - pad, -y_min + pad]),
+    )
+    camera_view = rrb.Spatial2DView(name="camera", origin="/camera")
+    if bev_with_vehicle:
+        bev_part: rrb.Container | rrb.View = rrb.Spatial2DView(name="BEV", origin="/", contents=["+ /bev/**", "+ /vehicle/**"])
+    else:
+        bev_part = rrb.Tabs(
+            rrb.Spatial2DView(name="BEV", origin="/bev"),
+            rrb.Spatial2DView(name="vehicle", origin="/", contents=["+ /vehicle/**"]),
+        )
+    series = [
+        rrb.TimeSeriesView(name=tab, origin="/metrics", contents=_view_filter(names) + (["+ /events/**"] if k == 0 else []))
+        for k, (tab, names) in enumerate(metric_groups.items())
+    ]
+    series.append(rrb.TimeSeriesView(name="flags", origin="/flags"))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(map_view, rrb.TextDocumentView(name="frame", origin="/summary"), row_shares=[6, 1]),
+            rrb.Vertical(
+                rrb.Horizontal(camera_view, bev_part),
+                rrb.Tabs(*series),
+                row_shares=[1, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="frame", state="collapsed"),
+    )
+
+
 class RunLogger:
     """Log a run to ``path`` (.rrd): the static map once, then one :meth:`log_frame` per frame."""
 
@@ -196,7 +383,8 @@ class RunLogger:
         bev_spec: BevSpec | None = None,  # if given, vehicle/source is drawn on the BEV image
         arrow_length: float | None = None,  # pose arrows in metres; default 3 % of the map diagonal
         trajectory_block: int = 100,  # poses per trajectory history re-log
-        metric_groups: Mapping[str, Sequence[str]] | None = None,  # time-series tab -> metric names
+        metric_groups: Mapping[str, Sequence[str]] | None = None,  # time-series tab -> metric names (events in the first)
+        max_particles: int = 1_000,  # per-frame particle cap (random subset); 0 = no cap
         map_image_opacity: float = 0.6,
     ) -> None:
         """Open the file, send the default blueprint and log the static map."""
@@ -217,9 +405,11 @@ class RunLogger:
         self._time_is_epoch: bool | None = None
         self._styled: set[str] = set()
         self._trails = {
-            "estimate": _Trail("world/trajectory/estimate", max(1, int(trajectory_block))),
-            "groundtruth": _Trail("world/trajectory/groundtruth", max(1, int(trajectory_block))),
+            "estimate": _Trail("world/trajectory/estimate", max(1, int(trajectory_block)), ESTIMATE_COLOR),
+            "groundtruth": _Trail("world/trajectory/groundtruth", max(1, int(trajectory_block)), GROUNDTRUTH_COLOR),
         }
+        self.max_particles = int(max_particles)
+        self._transient: set[str] = set()  # optional per-frame entities logged so far (cleared when absent)
 
         self.rec = rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
         self.rec.set_log_time_enabled(False)
@@ -231,44 +421,8 @@ class RunLogger:
     # ------------------------------------------------------------------ setup
 
     def blueprint(self) -> rrb.Blueprint:
-        """The default layout: map | (camera, BEV) over tabs of time series."""
-        x_min, x_max, y_min, y_max = self.map_extent
-        pad = 0.03 * max(x_max - x_min, y_max - y_min)
-        map_view = rrb.Spatial2DView(
-            name="map",
-            origin="/",
-            contents=["+ /world/**"],
-            background=MAP_BACKGROUND,
-            # View coordinates are after the y mirror on /world, hence -y.
-            visual_bounds=rrb.VisualBounds2D(x_range=[x_min - pad, x_max + pad], y_range=[-y_max - pad, -y_min + pad]),
-        )
-        camera_view = rrb.Spatial2DView(name="camera", origin="/camera")
-        if self.bev_spec is not None:
-            bev_part: rrb.Container | rrb.View = rrb.Spatial2DView(
-                name="BEV", origin="/", contents=["+ /bev/**", "+ /vehicle/**"]
-            )
-        else:
-            bev_part = rrb.Tabs(
-                rrb.Spatial2DView(name="BEV", origin="/bev"),
-                rrb.Spatial2DView(name="vehicle", origin="/", contents=["+ /vehicle/**"]),
-            )
-        series = [
-            rrb.TimeSeriesView(name=tab, origin="/metrics", contents=_view_filter(names))
-            for tab, names in self.metric_groups.items()
-        ]
-        series.append(rrb.TimeSeriesView(name="flags", origin="/flags"))
-        return rrb.Blueprint(
-            rrb.Horizontal(
-                map_view,
-                rrb.Vertical(
-                    rrb.Horizontal(camera_view, bev_part),
-                    rrb.Tabs(*series),
-                    row_shares=[1, 1],
-                ),
-                column_shares=[3, 2],
-            ),
-            rrb.TimePanel(timeline="frame"),
-        )
+        """This run's default layout (see :func:`default_blueprint`)."""
+        return default_blueprint(self.map_extent, bev_with_vehicle=self.bev_spec is not None, metric_groups=self.metric_groups)
 
     def _log_static(self, cloud: np.ndarray, image_bgr: np.ndarray | None, max_points: int, image_opacity: float) -> None:
         """Log the frame conventions, the map cloud (downsampled), the aerial image and the styles."""
@@ -399,12 +553,14 @@ class RunLogger:
         )
         rec.log("world/initial_guesses", self._pose_arrows(_poses(f.initial_guesses), GUESS_COLOR, 1.5))
 
+        color = status_color(f.status)
         est = _poses(f.estimate)
         if len(est):
-            rec.log("world/estimate", self._pose_arrows(est[:1], ESTIMATE_COLOR, 3.0))
-            self._trails["estimate"].append(rec, float(est[0, 0]), float(est[0, 1]), ESTIMATE_COLOR)
+            rec.log("world/estimate", self._pose_arrows(est[:1], color, 3.0))
+            self._trails["estimate"].append(rec, float(est[0, 0]), float(est[0, 1]), color)
         else:
             rec.log("world/estimate", rr.Clear(recursive=False))
+        self._log_uncertainty(f, est, color)
         gt = _poses(f.groundtruth)
         if len(gt):
             rec.log("world/groundtruth", self._pose_arrows(gt[:1], GROUNDTRUTH_COLOR, 3.0))
@@ -421,7 +577,68 @@ class RunLogger:
         for name, flag in f.flags.items():
             if flag is not None:
                 self._scalar("flags", name, 1.0 if flag else 0.0, step=True)
+        self._log_events(f)
+        rec.log("summary", rr.TextDocument(summary_markdown(f), media_type=rr.MediaType.MARKDOWN))
         self.frames_logged += 1
+
+    def _transient_log(self, path: str, archetype: rr.AsComponents | None) -> None:
+        """Log an optional per-frame item, or clear it when this frame has none but an earlier one had."""
+        if archetype is not None:
+            self._transient.add(path)
+            self.rec.log(path, archetype)
+        elif path in self._transient:
+            self.rec.log(path, rr.Clear(recursive=False))
+
+    def _log_uncertainty(self, f: FrameLog, est: np.ndarray, color: tuple[int, int, int]) -> None:
+        """Covariance ellipse at the estimate, global-search hypotheses and particles, when given."""
+        strip = None
+        if f.covariance is not None and len(est):
+            ring = ellipse(est[0, :2], f.covariance).astype(np.float32)
+            strip = rr.LineStrips2D([ring], colors=[color], radii=rr.Radius.ui_points(1.5), draw_order=45.0)
+        self._transient_log("world/estimate/covariance", strip)
+
+        arrows = None
+        if f.hypotheses is not None:
+            hyp, w = _hypotheses(f.hypotheses, f.hypothesis_weights)
+            rgba = np.column_stack([np.tile(HYPOTHESIS_COLOR, (len(hyp), 1)), np.round(60 + 195 * w)]).astype(np.uint8)
+            vec = self.arrow_length * np.column_stack([np.cos(hyp[:, 2]), np.sin(hyp[:, 2])])
+            arrows = rr.Arrows2D(
+                origins=hyp[:, :2].astype(np.float32),
+                vectors=vec.astype(np.float32),
+                colors=rgba,
+                radii=rr.Radius.ui_points(0.6 + 2.4 * w),
+                draw_order=35.0,
+            )
+        self._transient_log("world/hypotheses", arrows)
+
+        dots = None
+        if f.particles is not None:
+            pts = _subsample(_poses(f.particles), self.max_particles, seed=f.frame)
+            dots = rr.Points2D(
+                pts[:, :2].astype(np.float32), colors=[PARTICLE_COLOR], radii=rr.Radius.ui_points(1.2), draw_order=33.0
+            )
+        self._transient_log("world/particles", dots)
+
+    def _log_events(self, f: FrameLog) -> None:
+        """Markers on the first time-series tab at true flags and at a non-ok status."""
+        names = [name for name, on in f.flags.items() if on]
+        if f.status != "ok" and f.status not in names:
+            names.append(f.status)
+        if not names:
+            return
+        anchor_names = next(iter(self.metric_groups.values()), [])
+        values = [f.scalars.get(n) for n in anchor_names]
+        finite = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+        y = finite[0] if finite else 0.0
+        for name in names:
+            path = _entity("events", name)
+            if path not in self._styled:
+                self._styled.add(path)
+                st = event_style(name)
+                self.rec.log(
+                    path, rr.SeriesPoints(colors=[st.color], markers=[st.marker], names=name, marker_sizes=[st.size]), static=True
+                )
+            self.rec.log(path, rr.Scalars(y))
 
     # ------------------------------------------------------------------ close
 
