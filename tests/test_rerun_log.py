@@ -7,12 +7,14 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+import rerun as rr
 
 from lanebench.camera import BevSpec
-from lanebench.rerun_log import FrameLog, RunLogger, _subsample
+from lanebench.rerun_log import STATUS_COLORS, FrameLog, RunLogger, _subsample, ellipse, status_color, summary_markdown
 
 N_FRAMES = 5
 EXTENT = (-2.0, 2.0, -1.5, 1.5)
@@ -236,3 +238,133 @@ def test_subsample_caps_reproducibly() -> None:
 def test_rejects_bad_extent(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="map_extent"):
         RunLogger(tmp_path / "x.rrd", map_cloud_world=np.zeros((0, 2)), map_image_bgr=None, map_extent=(1.0, 0.0, 0.0, 1.0))
+
+
+def _packed(rgb: tuple[int, ...], alpha: int = 255) -> int:
+    """A colour as Rerun stores it: 0xRRGGBBAA."""
+    r, g, b = rgb[:3]
+    return (r << 24) | (g << 16) | (b << 8) | alpha
+
+
+def _cells(path: Path, entity: str, column: str) -> dict[int, Any]:
+    """frame -> value of one column of an entity's temporal rows, read back with rerun's chunk reader."""
+    from rerun.chunk import RrdReader
+
+    out: dict[int, Any] = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        if str(chunk.entity_path) != entity or chunk.is_static:
+            continue
+        cols = chunk.to_record_batch().to_pydict()
+        for frame, value in zip(cols.get("frame", []), cols.get(column, []), strict=False):
+            if value is not None:
+                out[int(frame)] = value
+    return out
+
+
+STATUSES = ["ok", "flagged", "lost", "no_such_status"]
+COVARIANCE = np.array([[0.04, 0.0, 0.0], [0.0, 0.01, 0.0], [0.0, 0.0, 0.001]])  # 2-sigma: 0.4 m along x, 0.2 m along y
+
+
+@pytest.fixture(scope="module")
+def uncertainty_rrd(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Frames with statuses, a covariance on the first two, hypotheses on the first, particles on the second."""
+    path = tmp_path_factory.mktemp("rrd") / "uncertainty.rrd"
+    rng = np.random.default_rng(4)
+    with RunLogger(path, map_cloud_world=np.zeros((0, 2)), map_image_bgr=None, map_extent=EXTENT, max_particles=10) as log:
+        for i, status in enumerate(STATUSES):
+            f = _frame_log(i, rng)
+            f.status = status
+            f.flags = {"failed": status != "ok", "lane_flip": i == 3}
+            f.covariance = COVARIANCE if i < 2 else None
+            if i == 0:
+                f.hypotheses = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 1.0], [1.0, -0.5, 2.0]])
+                f.hypothesis_weights = np.array([0.5, 0.25, 0.0])
+            if i == 1:
+                f.particles = rng.normal(0, 0.3, (200, 3))
+            log.log_frame(f)
+    return path
+
+
+@needs_cli
+def test_estimate_and_trail_take_the_status_colour(uncertainty_rrd: Path) -> None:
+    colors = _cells(uncertainty_rrd, "/world/estimate", "Arrows2D:colors")
+    expected = [_packed(status_color(s)) for s in STATUSES]
+    assert [colors[i][0] for i in range(len(STATUSES))] == expected
+    assert expected[3] == _packed(STATUS_COLORS["flagged"])  # an unknown status shows as flagged
+    assert len(set(STATUS_COLORS.values())) == len(STATUS_COLORS)  # one colour per status
+    # The trail: one strip per run of equal colour (frames 2 and 3 differ, frame 3 is flagged like frame 1) ...
+    strips = _cells(uncertainty_rrd, "/world/trajectory/estimate/recent", "LineStrips2D:colors")
+    assert strips[3] == [_packed(status_color(s)) for s in STATUSES[1:]]
+    # ... and a dot at every non-ok pose.
+    dots = _cells(uncertainty_rrd, "/world/trajectory/estimate/recent", "Points2D:colors")
+    assert dots[3] == [_packed(status_color(s)) for s in STATUSES[1:]]
+
+
+@needs_cli
+def test_covariance_hypotheses_and_particles(uncertainty_rrd: Path) -> None:
+    rings = _cells(uncertainty_rrd, "/world/estimate/covariance", "LineStrips2D:strips")
+    assert sorted(rings) == [0, 1]
+    est = _cells(uncertainty_rrd, "/world/estimate", "Arrows2D:origins")
+    ring = np.array(rings[1][0]) - np.array(est[1][0])
+    assert np.allclose(np.abs(ring).max(axis=0), [0.4, 0.2], atol=1e-3)  # 2-sigma half-axes
+    cleared = _frames(uncertainty_rrd, "/world/estimate/covariance")
+    assert cleared == [0, 1, 2, 3]  # drawn, then cleared once absent
+
+    alphas = [c & 0xFF for c in _cells(uncertainty_rrd, "/world/hypotheses", "Arrows2D:colors")[0]]
+    assert alphas == [255, 158, 60]  # weights 0.5 / 0.25 / 0 scaled by the largest
+    radii = _cells(uncertainty_rrd, "/world/hypotheses", "Arrows2D:radii")[0]
+    assert radii[0] < radii[1] < radii[2] < 0  # UI points, widest for the best
+
+    particles = _cells(uncertainty_rrd, "/world/particles", "Points2D:positions")
+    assert sorted(particles) == [1] and len(particles[1]) == 10  # capped by max_particles
+    assert _frames(uncertainty_rrd, "/world/particles") == [1, 2, 3]
+
+
+@needs_cli
+def test_events_mark_flags_and_statuses(uncertainty_rrd: Path, run_rrd: Path) -> None:
+    assert _frames(uncertainty_rrd, "/events/failed") == [1, 2, 3]
+    assert _frames(uncertainty_rrd, "/events/lane_flip") == [3]
+    assert _frames(uncertainty_rrd, "/events/flagged") == [1]
+    assert _frames(uncertainty_rrd, "/events/lost") == [2]
+    assert _frames(uncertainty_rrd, "/events/no_such_status") == [3]
+    # Markers sit on the first series of the first tab that has a value: position_error_m here.
+    assert list(_cells(uncertainty_rrd, "/events/failed", "Scalars:scalars").values()) == [[0.014]] * 3
+    styles = [r for r in _rows(uncertainty_rrd, "/events/failed") if "SeriesPoints:markers" in r]
+    assert styles and styles[0]["SeriesPoints:markers"] == f"[{rr.components.MarkerShape.Cross.value}]"
+    # Callers that pass none of the optional fields get none of their entities.
+    found = _entities(run_rrd)
+    assert not {"/world/particles", "/world/hypotheses", "/world/estimate/covariance"} & found
+    assert "/summary" in found and _frames(run_rrd, "/summary") == list(range(N_FRAMES))
+
+
+def test_summary_text() -> None:
+    f = _frame_log(3, np.random.default_rng(5))
+    f.status, f.text = "degenerate", {"hypotheses": 4, "note": "along a straight"}
+    text = summary_markdown(f)
+    assert "**frame 3**" in text and "status **degenerate**" in text and "**failed**" in text
+    assert "position error 0.014 m" in text and "NN RMSE 6 px" in text and "heading 0.3 deg" in text
+    assert "hypotheses: 4" in text and "note: along a straight" in text
+
+
+def test_ellipse_follows_the_covariance() -> None:
+    c, s = math.cos(0.5), math.sin(0.5)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    ring = ellipse(np.array([1.0, 2.0]), rot @ COVARIANCE @ rot.T)
+    d = ring - [1.0, 2.0]
+    r = np.hypot(d[:, 0], d[:, 1])
+    assert ring.shape == (65, 2) and np.allclose(ring[0], ring[-1])  # closed
+    assert r.max() == pytest.approx(0.4, abs=1e-3) and r.min() == pytest.approx(0.2, abs=2e-3)
+    far = d[np.argmax(r)]
+    assert abs(abs(math.atan2(far[1], far[0])) % math.pi - 0.5) < 0.05  # long axis turned by 0.5 rad
+    with pytest.raises(ValueError, match="3x3"):
+        ellipse(np.zeros(2), np.eye(2))
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        ellipse(np.zeros(2), np.diag([1.0, -1.0, 1.0]))
+
+
+def test_rejects_bad_hypothesis_weights(tmp_path: Path) -> None:
+    with RunLogger(tmp_path / "h.rrd", map_cloud_world=np.zeros((0, 2)), map_image_bgr=None, map_extent=EXTENT) as log:
+        f = _frame_log(0, np.random.default_rng(6))
+        f.hypotheses, f.hypothesis_weights = np.zeros((3, 3)), np.array([1.0, -1.0, 0.0])
+        with pytest.raises(ValueError, match="hypothesis_weights"):
+            log.log_frame(f)
