@@ -39,6 +39,10 @@ CHROMIUM_ARGS = (
 class ViewerError(RuntimeError):
     """The web viewer could not be served, loaded or screenshotted (the message says which step)."""
 
+    def __init__(self, message: str, image: np.ndarray | None = None) -> None:
+        super().__init__(message)
+        self.image = image  # the last screenshot taken, if any (to look at what the viewer showed)
+
 
 @dataclass(frozen=True)
 class Shot:
@@ -223,8 +227,9 @@ def screenshots(
         done: dict[int, Shot] = {}
         while len(done) < len(pages):
             if time.monotonic() > deadline:
-                waiting = [str(rrds[i]) for i in range(len(pages)) if i not in done]
-                raise ViewerError(f"the web viewer did not settle within {timeout_s:.0f} s for {', '.join(waiting)}")
+                waiting = [i for i in range(len(pages)) if i not in done]
+                names = ", ".join(str(rrds[i]) for i in waiting)
+                raise ViewerError(f"the web viewer did not settle within {timeout_s:.0f} s for {names}", previous[waiting[0]])
             time.sleep(poll_s)
             for i, page in enumerate(pages):
                 if i in done:
