@@ -44,13 +44,16 @@ class ViewerError(RuntimeError):
         self.image = image  # the last screenshot taken, if any (to look at what the viewer showed)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Shot:
-    """One screenshot of the viewer, as loaded and as written."""
+    """One settled screenshot of the viewer showing one recording."""
 
     rrd: Path
     image: np.ndarray  # HxWx3 BGR uint8
     seconds: float  # from opening the page until the picture was stable
+
+    def __repr__(self) -> str:
+        return f"Shot({self.rrd}, {self.image.shape[1]}x{self.image.shape[0]}, settled after {self.seconds:.0f} s)"
 
 
 def chromium_path() -> Path | None:

@@ -65,7 +65,8 @@ def test_every_view_shows_content(shots: dict[str, web_viewer.Shot]) -> None:
     blank = {name: web_viewer.content_fraction(shots["empty"].image, box) for name, box in empty.items()}
     drawn = {name: web_viewer.content_fraction(shots["run"].image, box) for name, box in full.items()}
     assert all(v < MIN_CONTENT / 2 for v in blank.values()), f"the empty control is not empty: {blank}"
-    assert all(v > MIN_CONTENT for v in drawn.values()), f"views without content: {drawn} (empty control: {blank})"
+    empty_views = sorted(name for name, v in drawn.items() if v <= MIN_CONTENT)
+    assert not empty_views, f"views without content: {empty_views}; content fractions {drawn}, empty control {blank}"
 
 
 def test_map_shows_estimate_and_groundtruth(shots: dict[str, web_viewer.Shot]) -> None:
