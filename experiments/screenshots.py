@@ -14,6 +14,7 @@ recording size per 100 frames. Needs Chromium (`apt-get install chromium`) and t
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -48,8 +49,8 @@ def save_png(img: np.ndarray, path: Path, max_bytes: int = MAX_PNG_BYTES) -> tup
         scale *= 0.9
 
 
-def main() -> None:
-    args = parser(__doc__, "outputs/experiments/screenshots").parse_args()
+def main(argv: Sequence[str] | None = None) -> None:
+    args = parser(__doc__, "outputs/experiments/screenshots").parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = runs_dir(args, "screenshots")

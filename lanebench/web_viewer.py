@@ -22,9 +22,13 @@ from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+
+if TYPE_CHECKING:
+    from playwright.sync_api import Page
 
 CHROMIUM_CANDIDATES = ("chromium", "chromium-browser")
 CHROMIUM_ARGS = (
@@ -251,10 +255,10 @@ def screenshots(
         return [done[i] for i in range(len(pages))]
 
 
-def _shown(page: object) -> bool:
+def _shown(page: Page) -> bool:
     """Whether the page shows the viewer's canvas (rerun's index.html reveals it once the app runs)."""
     script = "(() => { const c = document.getElementById('the_canvas_id'); return !c || c.classList.contains('visible'); })()"
-    return bool(page.evaluate(script))  # type: ignore[attr-defined]
+    return bool(page.evaluate(script))
 
 
 def _same(img: np.ndarray, prev: np.ndarray | None, tolerance: float) -> bool:
