@@ -356,6 +356,8 @@ def content_fraction(img: np.ndarray, box: Box, threshold: int = 24) -> float:
     area = box.content().crop(img).reshape(-1, 3).astype(np.int16)
     if len(area) == 0:
         return 0.0
-    colors, counts = np.unique(area, axis=0, return_counts=True)
-    background = colors[np.argmax(counts)]
+    packed = (area[:, 0].astype(np.int32) << 16) | (area[:, 1].astype(np.int32) << 8) | area[:, 2]
+    colors, counts = np.unique(packed, return_counts=True)
+    top = int(colors[np.argmax(counts)])
+    background = np.array([top >> 16, (top >> 8) & 0xFF, top & 0xFF], dtype=np.int16)
     return float(np.mean(np.abs(area - background).max(axis=1) > threshold))
