@@ -177,7 +177,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
         partial.append(row)
         rows.append(row)
         if logger is not None:
-            _log_frame(logger, rec, i, image, feats, est, row)
+            _log_frame(logger, rec, i, image, feats, est, row, criteria)
         if np.isfinite(row["nn_rmse_px"]):
             bar.set_postfix(rmse_px=f"{row['nn_rmse_px']:.1f}", status=est.status)
     wall = time.perf_counter() - start
@@ -216,16 +216,31 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     return RunOutputs(out_dir, summary, table)
 
 
-def _log_frame(logger: Any, rec: Recording, i: int, image: np.ndarray, feats: Any, est: Estimate, row: dict[str, Any]) -> None:
+VIEWER_NUMBERS = ("fitness", "innovation_nis", "degeneracy", "pitch_offset_deg", "roll_offset_deg", "n_candidates")
+
+
+def _log_frame(
+    logger: Any,
+    rec: Recording,
+    i: int,
+    image: np.ndarray,
+    feats: Any,
+    est: Estimate,
+    row: dict[str, Any],
+    criteria: SuccessCriteria,
+) -> None:
     from lanebench.rerun_log import FrameLog
 
     gt = rec.groundtruth.pose(i) if rec.groundtruth is not None else None
     scalars = {k: float(v) for k, v in row.items() if k.startswith(("nn_rmse", "time_", "fitness")) and v == v}
-    flags = {"failed": est.status != "ok"}
-    if gt is not None:
-        errors = frame_errors(est.pose[None], gt[None], None, SuccessCriteria()).iloc[0]
+    flags = {}
+    if gt is not None:  # failed = misses the success bounds; lane_flip needs the recording's lane width
+        errors = frame_errors(est.pose[None], gt[None], rec.lane_width, criteria).iloc[0]
         scalars.update({k: float(errors[k]) for k in ("position_error_m", "lateral_error_m", "heading_error_deg")})
+        flags = {"failed": not bool(errors["success"]), "lane_flip": bool(errors["lane_flip"])}
     src = est.view.source_vehicle
+    text = {"localizer status": est.status}
+    text.update({k: f"{est.numbers[k]:.3g}" for k in VIEWER_NUMBERS if k in est.numbers and est.numbers[k] == est.numbers[k]})
     logger.log_frame(
         FrameLog(
             frame=i,
@@ -242,6 +257,9 @@ def _log_frame(logger: Any, rec: Recording, i: int, image: np.ndarray, feats: An
             groundtruth=gt,
             scalars=scalars,
             flags=flags,
+            status=est.status,  # statuses outside the viewer's palette (the paper's reasons) show as flagged
+            covariance=est.covariance,
+            text=text,
         )
     )
 
