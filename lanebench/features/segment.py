@@ -107,11 +107,15 @@ def component_shapes(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return labels, stats[:, cv2.CC_STAT_AREA].astype(np.float64), np.maximum(perimeter, 1.0)
 
 
-def grid_subsample(pts: np.ndarray, cell: float) -> np.ndarray:
-    """Indices of one point (the first) per `cell`-sized square: an even spread that keeps point labels."""
+def grid_downsample(pts: np.ndarray, labels: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """(mean point, label of its first point) per `cell`-sized square: an even spread without the bias of
+    keeping one corner point per cell, and the labels survive (a square rarely straddles two markings)."""
     if cell <= 0 or len(pts) == 0:
-        return np.arange(len(pts))
+        return pts, labels
     key = np.floor(pts / cell).astype(np.int64)
     key -= key.min(axis=0)
-    _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
-    return np.sort(first)
+    _, first, inverse, counts = np.unique(
+        key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True, return_inverse=True, return_counts=True
+    )
+    means = np.column_stack([np.bincount(inverse, pts[:, k], len(counts)) for k in range(2)]) / counts[:, None]
+    return means, labels[first]

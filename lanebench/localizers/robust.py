@@ -26,7 +26,7 @@ from lanebench.features.bev_motion import BevMotion
 from lanebench.features.line_classes import classify_pixels, edge_band
 from lanebench.features.mount import MountModel, mount_observable
 from lanebench.features.onboard import OnboardExtractor
-from lanebench.features.segment import grid_subsample
+from lanebench.features.segment import grid_downsample
 from lanebench.geometry import compose, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
 from lanebench.localizers.base import COVARIANCE_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
@@ -145,8 +145,7 @@ class RobustLocalizer:
             cls = classify_pixels(feats.mask, self._edge, self.extractor.bev.spec.resolution, self.lanemap.stats.dash_length)
         else:
             cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
-        keep = grid_subsample(pts, self.cell)
-        pts, cls = pts[keep], cls[keep]
+        pts, cls = grid_downsample(pts, cls, self.cell)
         skipped = 0
         if self.settings.skip_unknown and self.unknown is not None:
             out = self.unknown.covers(transform_points(predicted, pts))
