@@ -4,8 +4,10 @@ Each shot runs lanebench, serves the run's run.rrd with `rerun --serve-web`, ope
 (software WebGL, no network; lanebench.web_viewer) and keeps the settled picture, the viewer at the run's
 last frame. `viewer_default` is the default configuration on the first 340 frames of the default recording
 (a shortened default run): the lap's first failure, a longitudinal slip along the straight from frame 297
-on, is under way at the last frame. Writes results/<shot>.png (256-colour PNG, at most 300 KB) and prints the
-recording size per 100 frames. Needs Chromium (`apt-get install chromium`) and the `dev` extra (playwright).
+on, is under way at the last frame. `viewer_robust` is the robust tracker with constant velocity (no
+odometry) on the first 120 frames of the rectangle at 10 fps, through the bend where it is lost.
+Writes results/<shot>.png (256-colour PNG, at most 300 KB) and prints the recording size per 100 frames.
+Needs Chromium (`apt-get install chromium`) and the `dev` extra (playwright).
 
     python experiments/screenshots.py                            # ~2 min here, most of it the browser
     python experiments/screenshots.py --smoke --out /tmp/smoke   # a 30-frame recording
@@ -28,6 +30,11 @@ from lanebench.web_viewer import screenshots
 # shot name -> (overrides, frames); the coming localizers add theirs here.
 SHOTS: dict[str, tuple[tuple[str, ...], int]] = {
     "viewer_default": ((), 340),
+    # the robust tracker without odometry where it loses the rectangle's second bend (status colours, ellipse)
+    "viewer_robust": (
+        ("dataset.world.track=rectangle", "dataset.world.fps=10", "localizer=robust", "localizer.motion=constant_velocity"),
+        120,
+    ),
 }
 MAX_PNG_BYTES = 300_000
 VIEWPORT = (1600, 900)

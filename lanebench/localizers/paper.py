@@ -18,7 +18,7 @@ import numpy as np
 from lanebench.errors import require
 from lanebench.features.aerial import UnknownRegions
 from lanebench.geometry import compose, transform_points
-from lanebench.localizers.base import Estimate, FrameInput, ViewData
+from lanebench.localizers.base import FIT_COLUMNS, Estimate, FrameInput, ViewData
 from lanebench.registration import Registration, RegistrationResult
 
 
@@ -105,16 +105,7 @@ class PaperLocalizer:
     unknown: UnknownRegions | None = None
     offsets: np.ndarray | None = None  # explicit Kx3 initial-pose offsets; None = the settings' pattern
     name: str = "paper"
-    columns: tuple[str, ...] = (
-        "nn_rmse_m",
-        "inlier_rmse_m",
-        "fitness",
-        "iterations",
-        "converged",
-        "n_source",
-        "n_skipped",
-        "n_roi",
-    )
+    columns: tuple[str, ...] = (*FIT_COLUMNS, "n_roi")
 
     def __post_init__(self) -> None:
         self.settings.validate()

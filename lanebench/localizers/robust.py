@@ -29,18 +29,12 @@ from lanebench.features.onboard import OnboardExtractor
 from lanebench.features.segment import grid_downsample
 from lanebench.geometry import compose, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
-from lanebench.localizers.base import COVARIANCE_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
+from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate
 from lanebench.registration.field import FieldFit, FieldRegistration, FieldSettings, Prior
 
 COLUMNS = (
-    "nn_rmse_m",
-    "inlier_rmse_m",
-    "fitness",
-    "iterations",
-    "converged",
-    "n_source",
-    "n_skipped",
+    *FIT_COLUMNS,
     "n_candidates",
     "candidate",
     "innovation_nis",
