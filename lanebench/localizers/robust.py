@@ -221,7 +221,8 @@ class RobustLocalizer:
             chosen = self._select(fits)
             best = fits[chosen]
         cov = best.covariance[:3, :3]
-        status, degeneracy = self._health(best, cov, innovation)
+        lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
+        status, degeneracy = self._health(best, cov, innovation, lever)
         self._pose, self._cov = best.pose, cov
         if free:
             self._mount, self._mount_var = best.mount, np.diag(best.covariance)[3:].copy()
@@ -276,12 +277,14 @@ class RobustLocalizer:
         spread = cov_pred - fit.covariance[:3, :3]  # covariance of the correction
         return float(d @ np.linalg.pinv(spread, rcond=1e-9, hermitian=True) @ d)
 
-    def _health(self, fit: FieldFit, cov: np.ndarray, innovation: float) -> tuple[str, float]:
-        """(status, std in metres of the markings' own position fix along its weakest direction).
+    def _health(self, fit: FieldFit, cov: np.ndarray, innovation: float, lever: float) -> tuple[str, float]:
+        """(status, std in metres of the markings' own pose fix along its weakest direction).
 
-        Degenerate: the markings alone cannot place the car to within one marking width in some
-        direction (along a solid line, say), so that direction came from the motion prior."""
-        lam = np.linalg.eigvalsh(fit.information[:2, :2])[0]
+        Degenerate: the markings alone cannot place the points to within one marking width along some
+        direction of (x, y, yaw), yaw counted as the displacement it causes `lever` metres away: along a
+        solid straight, or a rotation about the centre of a single arc. That direction came from the prior."""
+        scale = np.diag([1.0, 1.0, 1.0 / max(lever, 1e-6)])
+        lam = np.linalg.eigvalsh(scale @ fit.information[:3, :3] @ scale)[0]
         weakest = float(1.0 / np.sqrt(lam)) if lam > 0 else float("inf")
         spread = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]))
         s = self.settings
