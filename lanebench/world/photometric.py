@@ -59,12 +59,8 @@ def apply_optics_and_sensor(
         return img8
     levels = np.arange(256, dtype=np.float32)
     sigma_lut = (style.noise_scale * np.sqrt(style.read_noise**2 + style.shot_noise**2 * levels)).astype(np.float32)
-    noise = np.empty(img8.size, np.float32)
-    # OpenCV's Gaussian generator: 2.5x faster than numpy's, seeded from rng, and per thread (frames render in parallel)
-    cv2.setRNGSeed(int(rng.integers(2**31)))
-    cv2.randn(noise, 0.0, 1.0)
-    noise = noise.reshape(img8.shape)
-    noise *= cv2.LUT(img8, sigma_lut)
+    noise = rng.standard_normal(img8.shape, dtype=np.float32)
+    noise *= cv2.LUT(img8, sigma_lut)  # the same values as sigma_lut[img8], 5x faster
     noise += img8
     noise += np.float32(0.5)
     np.clip(noise, 0, 255, out=noise)
