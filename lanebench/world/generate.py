@@ -35,7 +35,7 @@ from lanebench.world.scene import World, WorldSpec, build_world
 from lanebench.world.schedules import exposure_schedule, wobble_schedule, wobbled_mount
 from lanebench.world.track import TRACK_NAMES, make_track
 
-GENERATOR_VERSION = "2"  # bump whenever the same config would render different bytes (2: homography renderer)
+GENERATOR_VERSION = "3"  # bump whenever the same config renders other bytes (2: homography renderer, 3: numpy noise)
 COMPLETE_MARKER = ".lanebench-complete"
 TRUTH_DIR = "truth"
 
