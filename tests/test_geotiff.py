@@ -142,7 +142,7 @@ def test_map_yaml_on_a_geotiff_takes_placement_from_the_geotransform(tmp_path: P
         ({"resolution": 0.1}, "resolution 0.1 disagrees with odm_orthophoto.tif's geotransform (0.05 m/px)"),
         ({"origin": [0.0, 0.0, 0.0], "crs_offset": [448_000.0, 5_411_000.0]}, "origin [0.0, 0.0] disagrees with"),
         ({"crs_offset": "448000"}, "'crs_offset' must be [easting, northing]"),
-        ({"resolution": "5e-3"}, "'resolution' must be a finite number"),
+        ({"resolution": "five"}, "'resolution' must be a finite number"),
     ],
 )
 def test_disagreeing_map_yaml_is_one_line(tmp_path: Path, pixels: np.ndarray, keys: dict, says: str) -> None:
