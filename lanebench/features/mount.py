@@ -17,7 +17,6 @@ import numpy as np
 
 from lanebench.camera import _BODY_TO_OPTICAL, Camera
 
-MOUNT_PARAMS = ("pitch", "roll")
 _FD_RAD = 1e-4  # finite-difference step of the Jacobian (radians)
 
 

@@ -22,8 +22,6 @@ from lanebench.features.mount import MountModel
 from lanebench.geometry import wrap_angle
 from lanebench.lanemap import LaneMap
 
-STATE = ("x", "y", "yaw", "pitch", "roll")
-
 
 @dataclass(frozen=True)
 class FieldSettings:
