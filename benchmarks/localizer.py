@@ -1,5 +1,7 @@
 """Per-frame time of the whole paper localizer on the default recording, per backend and K,
-split into BEV warp, lane extraction and registration (ROI crop + set_target + K ICP runs).
+split into BEV warp, lane extraction and registration (ROI crop + set_target + K ICP runs),
+and of the robust tracker beside it (its extraction keeps every marking blob; its registration
+is the whole `update`: motion, classes, likelihood-field fit with pitch / roll, health).
 
     python benchmarks/localizer.py --out results/localizer_timing.md      # 120 frames per cell
     python benchmarks/localizer.py --frames 20                            # quick look
@@ -17,17 +19,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from lanebench.app import _odometry_step
 from lanebench.config import compose
+from lanebench.localizers import FrameInput
 from lanebench.pipeline import build_pipeline
 
 BACKENDS = ("custom", "open3d", "kiss_icp", "small_gicp")
 KS = (1, 5, 9, 25)
 
 
-def time_cell(pipe, images: list[np.ndarray], backend: str, k: int) -> dict[str, float]:
-    """Median milliseconds per frame of each stage, tracking from the true first pose."""
-    localizer = pipe.localizer(backend, n_initial=k)
-    predicted = pipe.truth(0)
+def time_cell(pipe, images: list[np.ndarray], backend: str | None, k: int) -> dict[str, float]:
+    """Median milliseconds per frame of each stage, tracking from the true first pose (backend None: the robust tracker)."""
+    localizer = pipe.localizer(backend, n_initial=k) if backend is not None else pipe.robust()
+    localizer.start(pipe.truth(0))
     bev, extract, register = [], [], []
     for i, image in enumerate(images):
         t0 = time.perf_counter()
@@ -35,9 +39,8 @@ def time_cell(pipe, images: list[np.ndarray], backend: str, k: int) -> dict[str,
         t1 = time.perf_counter()
         feats = pipe.extractor.extract(image)  # includes its own warp: subtract it below
         t2 = time.perf_counter()
-        est = localizer.step(i, feats.points, predicted)
+        localizer.update(FrameInput(i, float(pipe.recording.timestamps[i]), feats, _odometry_step(pipe.recording, i)))
         t3 = time.perf_counter()
-        predicted = est.pose
         del warped
         bev.append(t1 - t0)
         extract.append(max(t2 - t1 - (t1 - t0), 0.0))
@@ -45,6 +48,12 @@ def time_cell(pipe, images: list[np.ndarray], backend: str, k: int) -> dict[str,
     ms = {name: 1e3 * float(np.median(v)) for name, v in (("bev", bev), ("extract", extract), ("register", register))}
     total = ms["bev"] + ms["extract"] + ms["register"]
     return {**ms, "total": total, "fps": 1e3 / total}
+
+
+def table_row(localizer: str, backend: str, k: int, cell: dict[str, float]) -> dict[str, object]:
+    """One row of the table: which localizer and backend, K, ms per stage, fps."""
+    stages = {f"{n} ms": v for n, v in cell.items() if n != "fps"}
+    return {"localizer": localizer, "backend": backend, "K": k, **stages, "fps": cell["fps"]}
 
 
 def main() -> None:
@@ -61,8 +70,12 @@ def main() -> None:
     for backend in args.backends:
         for k in args.ks:
             cell = time_cell(pipe, images, backend, k)
-            rows.append({"backend": backend, "K": k, **{f"{n} ms": v for n, v in cell.items() if n != "fps"}, "fps": cell["fps"]})
+            rows.append(table_row("paper", backend, k, cell))
             print(f"{backend:10s} K={k:<3d} {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
+    robust = build_pipeline(compose(["localizer=robust", "logging.rerun=false", "logging.progress=false"]))
+    cell = time_cell(robust, images, None, 1)
+    rows.append(table_row("robust", "likelihood field", 1, cell))
+    print(f"robust     {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
     table = pd.DataFrame(rows).to_markdown(index=False, floatfmt=".1f")
     header = (
         f"Regenerate: `python benchmarks/localizer.py --frames {args.frames}"
