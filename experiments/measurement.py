@@ -31,7 +31,6 @@ from lanebench.config import compose
 from lanebench.features.onboard import OnboardExtractor
 from lanebench.metrics import SuccessCriteria, frame_errors
 from lanebench.pipeline import Pipeline, build_pipeline
-from lanebench.registration.field import Prior
 
 AMPLITUDES = (0.0, 0.5, 1.0, 1.5, 2.0)
 STRICT = SuccessCriteria(position_m=0.05, heading_deg=2.0)
@@ -49,8 +48,6 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
     paper_features = paper_extractor(pipe)
     methods = {"field, mount fixed": pipe.robust(mount="fixed"), "field, mount estimated": pipe.robust(mount="estimated")}
     lw = float(pipe.lane_width)
-    sigma_m = np.radians(pipe.robust().settings.mount_sigma_deg)
-    info = np.diag([1 / lw**2, 1 / lw**2, 1 / np.radians(30.0) ** 2, 1 / sigma_m**2, 1 / sigma_m**2])
     poses: dict[str, list[np.ndarray]] = {"paper ICP (K=1), mount fixed": [], **{k: [] for k in methods}}
     times: dict[str, list[float]] = {k: [] for k in poses}
     pitch_err = []
@@ -64,10 +61,10 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
         times["paper ICP (K=1), mount fixed"].append(time.perf_counter() - t0)
         for name, loc in methods.items():
             pts, cls, _ = loc.measurement(feats, gt)
-            start = np.r_[gt, 0.0, 0.0]
+            prior = loc.registration_prior(gt)
             t0 = time.perf_counter()
             free = loc.field.estimate_mount and loc.mount_observable(pts)
-            fit = loc.field.fit(pts, cls, start, Prior(start, info), free_mount=free)
+            fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=free)
             times[name].append(time.perf_counter() - t0)
             poses[name].append(fit.pose)
             if name.endswith("estimated"):

@@ -12,6 +12,7 @@ each part of the robust tracker off in turn. Writes results/robust.md, robust_ab
 
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,6 +43,11 @@ ABLATIONS = {
     "- mount estimation (camera.yaml pitch)": ("localizer.mount=fixed",),
     "- every marking blob (the paper's polynomial band instead)": ("localizer.polyfit=true",),
 }
+
+
+def slug(name: str) -> str:
+    """A variant's name as a folder name."""
+    return re.sub(r"[^\w.+-]+", "_", name).strip("_")
 
 
 def row(summary: dict, table: pd.DataFrame) -> dict:
@@ -76,7 +82,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         for fps in rates:
             for name, overrides in VARIANTS.items():
                 base = ("dataset=synthetic", f"dataset.world.track={track}", f"dataset.world.fps={fps:g}", *world)
-                out = runs / f"{track}-{fps:g}fps" / name.replace(" ", "_").replace(",", "").replace("(", "").replace(")", "")
+                out = runs / f"{track}-{fps:g}fps" / slug(name)
                 summary, table = run_cached([*base, *overrides, *STRICT, *QUIET], out)
                 rows.append({"track": track, "unseen": track in UNSEEN, "fps": fps, "variant": name, **row(summary, table)})
                 r = rows[-1]
@@ -97,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     track, fps = ("kidney", 10.0)
     for name, overrides in ablations.items():
         base = ("dataset=synthetic", f"dataset.world.track={track}", f"dataset.world.fps={fps:g}", *world)
-        out = runs / "ablation" / name.replace(" ", "_").replace("(", "").replace(")", "").replace("/", "-").replace("'", "")
+        out = runs / "ablation" / slug(name)
         robust = ("localizer=robust", "localizer.motion=constant_velocity")
         summary, tbl = run_cached([*base, *robust, *overrides, *STRICT, *QUIET], out)
         ablation.append({"variant": name, **row(summary, tbl)})

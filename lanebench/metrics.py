@@ -100,7 +100,8 @@ def nees(est: np.ndarray, gt: np.ndarray, cov: np.ndarray) -> np.ndarray:
 
 def mount_errors(table: pd.DataFrame, rec: Any) -> dict[str, float]:
     """Median |error| of the estimated camera pitch / roll offsets against the generator's truth, when both exist."""
-    path = rec.extra.get("truth", {}).get("mount_wobble") if isinstance(rec.extra.get("truth"), dict) else None
+    truth_files = rec.extra.get("truth")
+    path = truth_files.get("mount_wobble") if isinstance(truth_files, dict) else None
     if path is None or "pitch_offset_deg" not in table or not (rec.root / path).is_file():
         return {}
     truth = pd.read_csv(rec.root / path).iloc[: len(table)]

@@ -176,9 +176,8 @@ def test_pitch_offset_recovered_from_frames(synthetic_recording: Path) -> None:
     for i in range(0, 40, 3):
         gt = pipe.truth(i)
         pts, cls, _ = loc.measurement(pipe.extractor.extract(pipe.recording.image(i)), gt)
-        start = np.r_[gt, 0.0, 0.0]
-        info = np.diag([1 / LANE**2] * 2 + [1 / np.radians(30) ** 2] + [1 / np.radians(2) ** 2] * 2)
-        fit = loc.field.fit(pts, cls, start, Prior(start, info))
+        prior = loc.registration_prior(gt)
+        fit = loc.field.fit(pts, cls, prior.mean, prior)
         errors.append(abs(np.degrees(fit.mount[0]) - wobble.pitch_offset_deg[i]))
     assert np.median(errors) < 0.1, errors
     assert max(abs(wobble.pitch_offset_deg[:40])) > 0.2  # the frames really pitch

@@ -83,13 +83,7 @@ def remove_wide_strokes(mask: np.ndarray, max_width_px: float) -> np.ndarray:
 
 def voxel_downsample(pts: np.ndarray, voxel: float) -> np.ndarray:
     """One point (the mean) per voxel of size `voxel` metres; voxel <= 0 keeps all."""
-    if voxel <= 0 or len(pts) == 0:
-        return pts
-    keys = np.floor(pts / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    sums = np.zeros((len(counts), 2))
-    np.add.at(sums, inverse.ravel(), pts)
-    return sums / counts[:, None]
+    return grid_downsample(pts, np.zeros(len(pts)), voxel)[0]
 
 
 def component_shapes(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

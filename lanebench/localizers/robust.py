@@ -158,12 +158,20 @@ class RobustLocalizer:
     def _prior(self, predicted: np.ndarray, cov: np.ndarray, dt: float) -> Prior:
         mean_m, var_m = self._mount_prior(dt)
         info = np.zeros((5, 5))
-        if self.settings.fusion:
-            info[:3, :3] = np.linalg.inv(cov)
-        else:  # registration alone: only a prior weak enough never to matter where the markings speak
-            info[:3, :3] = np.diag([1.0 / self.lane_width**2] * 2 + [1.0 / np.radians(30.0) ** 2])
+        info[:3, :3] = np.linalg.inv(cov) if self.settings.fusion else self._weak_pose_information()
         info[3:, 3:] = np.diag(1.0 / var_m)
         return Prior(np.r_[predicted, mean_m], info)
+
+    def _weak_pose_information(self) -> np.ndarray:
+        """A pose prior weak enough never to matter where the markings speak (a lane width, 30 degrees)."""
+        return np.diag([1.0 / self.lane_width**2] * 2 + [1.0 / np.radians(30.0) ** 2])
+
+    def registration_prior(self, pose: np.ndarray) -> Prior:
+        """Registration alone from `pose`: the weak pose prior and camera.yaml's mount with its calibration spread."""
+        info = np.zeros((5, 5))
+        info[:3, :3] = self._weak_pose_information()
+        info[3:, 3:] = np.eye(2) / np.radians(self.settings.mount_sigma_deg) ** 2
+        return Prior(np.r_[pose, 0.0, 0.0], info)
 
     def _starts(self, predicted: np.ndarray, cov: np.ndarray, bound: float) -> list[np.ndarray]:
         """One dash period ahead of and behind the prediction, unless the prior alone rules the shift out:
