@@ -49,10 +49,6 @@ class Estimate:
     view: ViewData
     register_time_s: float = 0.0
 
-    @property
-    def ok(self) -> bool:
-        return self.status == "ok"
-
 
 class Localizer(Protocol):
     """A localization method: started at a pose, then updated frame by frame."""
