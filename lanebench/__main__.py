@@ -50,8 +50,7 @@ def _main(cfg: DictConfig) -> float | None:
     except KeyboardInterrupt:
         partial = out_dir / "per_frame.partial.csv"
         where = f"; the frames done so far are in {partial}" if partial.is_file() else ""
-        print(f"lanebench: interrupted{where}", file=sys.stderr)
-        sys.exit(130)
+        exit_interrupted(f"lanebench: interrupted{where}")
     except Exception as exc:
         expected = isinstance(exc, LanebenchError | OmegaConfBaseException)
         message = one_line(exc) if expected else f"{type(exc).__name__}: {one_line(exc)}"
@@ -80,6 +79,19 @@ def one_line(exc: BaseException) -> str:
         text = f"{text.splitlines()[0]} (available: {', '.join(options)})"
     lines = [line.strip() for line in text.splitlines() if line.strip()]
     return "; ".join(lines) or type(exc).__name__
+
+
+def exit_interrupted(message: str) -> None:
+    """Print the one-line notice and exit 130 now.
+
+    os._exit, not sys.exit: after a Ctrl-C during start-up CPython sometimes killed itself with SIGINT at
+    shutdown although the KeyboardInterrupt was caught (2 of 16 tries; it keeps a flag set when the
+    interrupt lands inside an extension's own PyRun call). app.run has already closed the run's files.
+    """
+    print(message, file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(130)
 
 
 def _remove_if_unstarted(out_dir: Path) -> None:
@@ -111,8 +123,7 @@ def main() -> None:
         register_resolvers()
         hydra.main(version_base="1.3", config_path=config_dir(), config_name="config")(_main)()
     except KeyboardInterrupt:
-        print("lanebench: interrupted", file=sys.stderr)
-        sys.exit(130)
+        exit_interrupted("lanebench: interrupted")
     except (LanebenchError, HydraException, OmegaConfBaseException) as exc:
         print(f"lanebench: error: {one_line(exc)}", file=sys.stderr)
         sys.exit(2)

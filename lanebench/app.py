@@ -159,31 +159,33 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     start = time.perf_counter()
     bar = tqdm(range(n_frames), desc=f"localizing {rec.name}", unit="frame", disable=not cfg.logging.progress, leave=False)
     partial = PartialTable(out_dir / "per_frame.partial.csv")  # finished frames survive an interruption
-    for i in bar:
-        t0 = time.perf_counter()
-        image = rec.try_image(i)  # None: unreadable, truncated or wrongly sized (warned; dataset.strict=true raises)
-        readable = image is not None
-        image = image if readable else rec.blank_image()
-        feats = extractor.extract(image)
-        frame = FrameInput(i, float(rec.timestamps[i]), feats if readable else None, _odometry_step(rec, i))
-        est = localizer.update(frame)  # an unreadable frame keeps the prediction, status 'unreadable'
-        times = {
-            "bev": feats.time_bev_s,
-            "extract": feats.time_extract_s,
-            "register": est.register_time_s,
-            "total": time.perf_counter() - t0,
-        }
-        row = _frame_row(est, float(rec.timestamps[i]), rec.map_info.resolution, localizer.columns, times)
-        partial.append(row)
-        rows.append(row)
+    try:
+        for i in bar:
+            t0 = time.perf_counter()
+            image = rec.try_image(i)  # None: unreadable, truncated or wrongly sized (warned; dataset.strict=true raises)
+            readable = image is not None
+            image = image if readable else rec.blank_image()
+            feats = extractor.extract(image)
+            frame = FrameInput(i, float(rec.timestamps[i]), feats if readable else None, _odometry_step(rec, i))
+            est = localizer.update(frame)  # an unreadable frame keeps the prediction, status 'unreadable'
+            times = {
+                "bev": feats.time_bev_s,
+                "extract": feats.time_extract_s,
+                "register": est.register_time_s,
+                "total": time.perf_counter() - t0,
+            }
+            row = _frame_row(est, float(rec.timestamps[i]), rec.map_info.resolution, localizer.columns, times)
+            partial.append(row)
+            rows.append(row)
+            if logger is not None:
+                _log_frame(logger, rec, i, image, feats, est, row, criteria)
+            if np.isfinite(row["nn_rmse_px"]):
+                bar.set_postfix(rmse_px=f"{row['nn_rmse_px']:.1f}", status=est.status)
+    finally:  # an interrupted run keeps its recording and table up to the last finished frame
         if logger is not None:
-            _log_frame(logger, rec, i, image, feats, est, row, criteria)
-        if np.isfinite(row["nn_rmse_px"]):
-            bar.set_postfix(rmse_px=f"{row['nn_rmse_px']:.1f}", status=est.status)
+            logger.close()
+        partial.close()
     wall = time.perf_counter() - start
-    if logger is not None:
-        logger.close()
-    partial.close()
 
     table = pd.DataFrame(rows)
     est_poses = table[["x", "y", "yaw"]].to_numpy()
