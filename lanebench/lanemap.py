@@ -15,7 +15,9 @@ from enum import IntEnum
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
+from lanebench.features.aerial import UnknownRegions
 from lanebench.features.segment import component_shapes
 from lanebench.recording import MapInfo
 
@@ -49,6 +51,7 @@ class NearestTable:
     labels: np.ndarray  # (H, W) int32, 0 = no marking of this class at all
     world: np.ndarray  # (M + 1, 2) float64 world position of each label (row 0 unused)
     normal: np.ndarray  # (M + 1, 2) float64 unit line normal at each label
+    open_end: np.ndarray  # (M + 1,) bool: the marking may go on unseen here (it runs into an unknown region)
 
 
 def _split_short_long(lengths: np.ndarray) -> float | None:
@@ -73,6 +76,18 @@ def _normals(mask: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]
     return np.cos(angle), np.sin(angle)
 
 
+def _ridge_normals(ridge_uv: np.ndarray, which: np.ndarray, radius_px: float) -> np.ndarray:
+    """World-frame unit normals at ridge pixels `which`: across the principal direction of the ridge pixels
+    within `radius_px` (image v points down, so the world normal flips its second component)."""
+    tree = cKDTree(ridge_uv)
+    out = np.empty((len(which), 2))
+    for k, neighbours in enumerate(tree.query_ball_point(ridge_uv[which], radius_px)):
+        d = ridge_uv[neighbours] - ridge_uv[neighbours].mean(axis=0)
+        _, vecs = np.linalg.eigh(d.T @ d)
+        out[k] = vecs[0, 0], -vecs[1, 0]  # eigenvector of the smallest spread = across the line
+    return out
+
+
 def centre_ridge(sel: np.ndarray) -> np.ndarray:
     """The middle of every stroke of a boolean mask: pixels at least as deep inside as their 8 neighbours."""
     dist = cv2.distanceTransform(sel.astype(np.uint8), cv2.DIST_L2, 5)
@@ -88,6 +103,7 @@ class LaneMap:
     classes: np.ndarray  # (H, W) int8: -1 no marking, else LineClass
     stats: MapStats
     tables: dict[LineClass, NearestTable] = field(repr=False)
+    unknown: UnknownRegions | None = field(default=None, repr=False)  # where the map cannot show a marking
 
     @classmethod
     def build(
@@ -97,11 +113,14 @@ class LaneMap:
         glare: np.ndarray | None = None,
         line_width_hint: float | None = None,
         clean: bool = True,
+        unknown: np.ndarray | None = None,
     ) -> LaneMap:
         """Clean and classify a 0/255 marking mask (the aerial extractor's) and build the tables.
 
         A fragment that touches suppressed glare may be a marking cut short by it: it is kept if its
-        width is a marking's, whatever its length. `clean=False` keeps every blob (the ablation)."""
+        width is a marking's, whatever its length. Where a marking runs into `unknown` (map regions that
+        show nothing), its end is no end: points there are matched to the line, not pulled to the end.
+        `clean=False` keeps every blob (the ablation)."""
         res = info.resolution
         labels, area, perim = component_shapes(marking_mask)
         width_px = 2.0 * area / perim  # a thin strip of length L, width W: area L W, perimeter ~ 2 L
@@ -152,26 +171,41 @@ class LaneMap:
             pixels_dropped=int((marking_mask > 0).sum() - (kept > 0).sum()),
         )
         nu, nv = _normals(kept, max(1.0, w_mark))
-        tables = {c: cls._table(classes == c if c != LineClass.UNKNOWN else classes >= 0, info, nu, nv) for c in LineClass}
-        return cls(info, kept, classes, stats, tables)
+        near_unknown = np.zeros(marking_mask.shape, bool)
+        if unknown is not None and unknown.any():  # within two marking widths (the paint's blur) of the unknown region
+            r = max(1, round(2 * w_mark))
+            near_unknown = (
+                cv2.dilate(unknown.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+            )
+        tables = {
+            c: cls._table(classes == c if c != LineClass.UNKNOWN else classes >= 0, info, nu, nv, near_unknown, w_mark)
+            for c in LineClass
+        }
+        return cls(info, kept, classes, stats, tables, UnknownRegions(unknown, info) if unknown is not None else None)
 
     @staticmethod
-    def _table(sel: np.ndarray, info: MapInfo, nu: np.ndarray, nv: np.ndarray) -> NearestTable:
+    def _table(
+        sel: np.ndarray, info: MapInfo, nu: np.ndarray, nv: np.ndarray, near_unknown: np.ndarray, width_px: float
+    ) -> NearestTable:
         """Nearest-centreline table of one class: distances are measured to the paint's centre ridge, so a
         point anywhere on a marking has its offset from the marking's middle as residual (not 0)."""
         rows, cols = np.nonzero(centre_ridge(sel))  # row-major: OpenCV's label order for DIST_LABEL_PIXEL
         world = np.vstack([np.zeros((1, 2)), info.pixel_to_world(cols, rows)])
         normal = np.vstack([[1.0, 0.0], np.column_stack([nu[rows, cols], -nv[rows, cols]])])  # image v points down
+        open_end = np.r_[False, near_unknown[rows, cols]]
+        if open_end.any():  # the structure tensor at a cut end sees the end cap: take the direction of the ridge behind it
+            normal[open_end] = _ridge_normals(np.column_stack([cols, rows]), np.flatnonzero(open_end[1:]), 4.0 * width_px)
         if len(rows) == 0:
-            return NearestTable(np.zeros(sel.shape, np.int32), world, normal)
+            return NearestTable(np.zeros(sel.shape, np.int32), world, normal, open_end)
         src = np.full(sel.shape, 255, np.uint8)
         src[rows, cols] = 0
         _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
-        return NearestTable(labels.astype(np.int32), world, normal)
+        return NearestTable(labels.astype(np.int32), world, normal, open_end)
 
     def nearest(self, pts: np.ndarray, cls: np.ndarray | LineClass) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(nearest marking world point Nx2, its line normal Nx2, inside-map mask) of Nx2 world points,
-        each matched only within its class (UNKNOWN: against every marking)."""
+        each matched only within its class (UNKNOWN: against every marking). Next to an open end the
+        nearest point is the foot on the line's tangent (point-to-line: the marking may go on unseen)."""
         info = self.info
         u = np.floor((pts[:, 0] - info.origin[0]) / info.resolution).astype(np.int64)
         v = np.floor(info.height - (pts[:, 1] - info.origin[1]) / info.resolution).astype(np.int64)
@@ -188,6 +222,10 @@ class LaneMap:
             inside[sel] &= lab > 0
             q[sel] = t.world[lab]
             n[sel] = t.normal[lab]
+            open_end = np.flatnonzero(sel)[t.open_end[lab]]
+            if len(open_end):
+                off = np.einsum("ni,ni->n", pts[open_end] - q[open_end], n[open_end])
+                q[open_end] = pts[open_end] - off[:, None] * n[open_end]
         return q, n, inside
 
     def summary(self) -> dict[str, float | int | None]:

@@ -70,7 +70,8 @@ class Pipeline:
     def lanemap(self) -> LaneMap:
         """The whole map's cleaned, classified markings and nearest tables (built on first use)."""
         clean = self.cfg.localizer.get("clean_map", True) is not False
-        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, clean=clean)
+        unknown = self.aerial.unknown.mask | self.aerial.wide  # a marking under glare or crossing a light streak is not seen
+        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, clean=clean, unknown=unknown)
 
     def make_localizer(self) -> Localizer:
         """The localizer the config names (`localizer.name`)."""
@@ -96,7 +97,7 @@ class Pipeline:
             MountModel(self.recording.camera, self.scale),
             float(self.lane_width),  # type: ignore[arg-type]
             replace(base, **settings),
-            self.aerial.unknown,
+            self.lanemap.unknown,
         )
 
     def localizer(self, backend: str | None = None, offsets: np.ndarray | None = None, **settings: Any) -> PaperLocalizer:

@@ -14,11 +14,12 @@ import pytest
 from lanebench.app import run
 from lanebench.camera import Camera, Intrinsics, Mount
 from lanebench.config import compose
+from lanebench.features.aerial import AerialSettings, extract_aerial
 from lanebench.features.mount import MountModel
 from lanebench.geometry import compose as compose_pose
 from lanebench.geometry import relative, transform_points
 from lanebench.lanemap import LaneMap, LineClass
-from lanebench.localizers.motion import MotionNoise, propagate, step_covariance
+from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate, step_covariance
 from lanebench.pipeline import build_pipeline
 from lanebench.recording import MapInfo
 from lanebench.registration.field import FieldRegistration, FieldSettings, Prior
@@ -164,6 +165,63 @@ def test_motion_covariance_grows_with_distance_and_turn() -> None:
     short = step_covariance(np.array([0.01, 0.0, 0.0]), 0.1, noise)
     long = step_covariance(np.array([0.1, 0.0, 0.3]), 0.1, noise)
     assert long[0, 0] > short[0, 0] and long[2, 2] > short[2, 2]
+
+
+def test_constant_velocity_filters_the_twist_and_ignores_what_the_markings_did_not_measure() -> None:
+    """On a steady arc the filtered twist converges to the true one from noisy estimates; a frame whose
+    estimate is only the prediction (no information) leaves the twist as it was."""
+    noise = MotionNoise(trans_per_m=0.1, rot_per_rad=0.1, rot_per_m=0.05, trans_per_s=0.1, rot_per_s=0.5)
+    model = MotionModel(Motion.CONSTANT_VELOCITY, MotionNoise(), noise)
+    rng = np.random.default_rng(0)
+    twist, dt, sd = np.array([0.5, 0.0, 0.8]), 1 / 30, 0.002
+    truth = np.zeros(3)
+    pose, cov = truth.copy(), np.eye(3) * sd**2
+    model.observe(0.0, pose, cov)
+    for k in range(1, 60):
+        truth = compose_pose(truth, twist * dt)
+        model.predict(pose, cov, k * dt, None)
+        pose = truth + rng.normal(0, sd, 3) * [1, 1, 0.1]  # a measurement, cm-accurate in position
+        cov = np.diag([sd**2, sd**2, (0.1 * sd) ** 2])
+        model.observe(k * dt, pose, cov)
+    differencing = np.sqrt(2) * sd / dt  # the speed error of the difference of two estimates
+    assert abs(model.velocity[0] - twist[0]) < 0.5 * differencing and abs(model.velocity[2] - twist[2]) < 0.05
+    before = model.velocity
+    predicted, cov_pred = model.predict(pose, cov, 60 * dt, None)
+    model.observe(60 * dt, predicted, cov_pred)  # no measurement: the prediction stands
+    assert np.allclose(model.velocity, before)
+
+
+def test_a_line_cut_by_an_unknown_region_does_not_pull_points_to_its_end() -> None:
+    """Beyond a dash's real end a point is pulled to the end; beyond an end made by an unknown region
+    (glare, a light streak) it is matched to the line only."""
+    lanemap, _ = straight_road(dashes=False)
+    info = lanemap.info
+    cut = lanemap.mask.copy()
+    cut[:, 800:900] = 0  # both solid lines end at x = 4 m and resume at 4.5 m
+    unknown = np.zeros(cut.shape, bool)
+    unknown[:, 805:895] = True
+    beyond = np.array([[4.06, LANE + 0.004], [4.06, -LANE - 0.004]])  # 6 cm past the ends, 4 mm off the lines
+    for region, pulled in ((None, True), (unknown, False)):
+        q, normal, _ = LaneMap.build(cut, info, unknown=region).nearest(beyond, LineClass.SOLID)
+        along = np.abs(beyond[:, 0] - q[:, 0])
+        assert np.all(along > 0.05) if pulled else np.all(along < 1e-9), (region is None, along)
+        assert np.allclose(np.abs(normal[:, 1]), 1.0, atol=0.05)  # the normal of the line, not of its end cap
+    assert LaneMap.build(cut, info, unknown=unknown).unknown.covers(np.array([[4.25, LANE]])).all()
+
+
+def test_a_light_streak_across_a_line_is_an_unknown_region_not_a_gap() -> None:
+    """A bright band wider than a line merges with the line where they cross: the aerial extractor drops
+    the crossing and reports it as a region where the map cannot show a marking."""
+    bgr = np.full((200, 400, 3), 110, np.uint8)
+    bgr[95:100, :] = 230  # a 2.5 cm tape line along the map
+    band = np.zeros((200, 400), np.uint8)
+    cv2.line(band, (150, 0), (230, 199), 255, 16)  # an 8 cm light streak across it (a line is at most 6 cm)
+    bgr[band > 0] = np.maximum(bgr[band > 0], 175)
+    info = MapInfo(Path("streak.png"), RES, (0.0, 0.0), 200, 400)
+    aerial = extract_aerial(bgr, info, AerialSettings())
+    crossing = (slice(95, 100), slice(185, 200))
+    assert aerial.mask[crossing].max() == 0 and aerial.wide[crossing].all()
+    assert aerial.mask[95:100, 20:100].min() == 255 and not aerial.wide[95:100, 20:100].any()
 
 
 def test_pitch_offset_recovered_from_frames(synthetic_recording: Path) -> None:

@@ -16,9 +16,9 @@ velocity_noise:               # the same for constant velocity (repeats the last
   trans_per_m: 0.1
   rot_per_rad: 0.1
   rot_per_m: 0.05
-  trans_per_s: 0.1            # m/s the speed may change between frames
-  rot_per_s: 0.5              # rad/s the turn rate may change between frames (entering a bend)
-  start_speed: 1.0            # m/s std of the unknown speed before two estimates exist
+  trans_per_s: 0.1            # m/s per square-root second: the speed's random walk (the filtered twist's process noise)
+  rot_per_s: 0.5              # rad/s per square-root second: the turn rate's random walk (entering a bend)
+  start_speed: 1.0            # m/s std of the speed before any estimate
 init_sigma_xy: 0.03           # metres: how far the first pose may be off
 init_sigma_yaw_deg: 3.0
 mount: estimated              # estimated (pitch and roll per frame, jointly with the pose) | fixed (camera.yaml)

@@ -17,9 +17,9 @@ from lanebench.errors import require
 from lanebench.features.segment import (
     WhiteSegmentation,
     remove_small_clusters,
-    remove_wide_strokes,
     voxel_downsample,
     white_marking_mask,
+    wide_strokes,
 )
 from lanebench.recording import MapInfo
 
@@ -61,13 +61,15 @@ class UnknownRegions:
 
 @dataclass
 class AerialFeatures:
-    """The map's marking mask, the suppressed glare mask, the cloud in world metres, and the
-    unknown regions (glare grown by unknown_margin) where onboard points cannot be checked."""
+    """The map's marking mask, the suppressed glare mask, the cloud in world metres, the unknown
+    regions (glare grown by unknown_margin) where onboard points cannot be checked, and the regions
+    dropped as wider than a line (a marking crossing a light streak is lost there too)."""
 
     mask: np.ndarray
     glare: np.ndarray
     points: np.ndarray
     unknown: UnknownRegions
+    wide: np.ndarray  # bool, map raster
 
 
 def glare_mask(background: np.ndarray, resolution: float, cfg: AerialSettings) -> np.ndarray:
@@ -93,10 +95,11 @@ def extract_aerial(map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, vali
     if valid is not None:
         glare = np.where(valid, glare, 255).astype(np.uint8)
     mask[glare > 0] = 0
-    mask = remove_wide_strokes(mask, cfg.segmentation.max_line_width / res)
+    wide = wide_strokes(mask, cfg.segmentation.max_line_width / res)
+    mask[wide] = 0
     mask = remove_small_clusters(mask, int(cfg.segmentation.min_cluster_area / res**2))
     rows, cols = np.nonzero(mask)
     pts = voxel_downsample(info.pixel_to_world(cols, rows), cfg.voxel)
     m = round(cfg.unknown_margin / res)
     unknown = cv2.dilate(glare, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))) if m > 0 else glare
-    return AerialFeatures(mask, glare, pts, UnknownRegions(unknown > 0, info))
+    return AerialFeatures(mask, glare, pts, UnknownRegions(unknown > 0, info), wide)

@@ -69,16 +69,21 @@ def remove_small_clusters(mask: np.ndarray, min_area_px: int) -> np.ndarray:
     return (keep[labels] * 255).astype(np.uint8)
 
 
-def remove_wide_strokes(mask: np.ndarray, max_width_px: float) -> np.ndarray:
-    """Drop the parts of the mask thicker than max_width_px (white objects, glare rims), and
-    their surroundings within one max width, while keeping thin tape that merely touches them."""
+def wide_strokes(mask: np.ndarray, max_width_px: float) -> np.ndarray:
+    """Where the mask is thicker than max_width_px (white objects, glare rims, light streaks), grown by one
+    max width (bool): a marking there merges with the wide structure and cannot be told apart."""
     dist = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
     wide = (dist > max_width_px / 2).astype(np.uint8)
     if not wide.any():
-        return mask
+        return np.zeros(mask.shape, bool)
     r = max(1, int(np.ceil(max_width_px)))
-    region = cv2.dilate(wide, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-    return np.where(region > 0, 0, mask).astype(np.uint8)
+    return cv2.dilate(wide, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+
+
+def remove_wide_strokes(mask: np.ndarray, max_width_px: float) -> np.ndarray:
+    """Drop the parts of the mask thicker than max_width_px and their surroundings within one max width,
+    while keeping thin tape that merely touches them."""
+    return np.where(wide_strokes(mask, max_width_px), 0, mask).astype(np.uint8)
 
 
 def voxel_downsample(pts: np.ndarray, voxel: float) -> np.ndarray:

@@ -224,6 +224,7 @@ class RobustLocalizer:
         if s.fusion and innovation > self._innovation_limit:
             # the evidence disagrees with the prediction: widen the prior as much as the disagreement says, refit
             wide = cov_pred * (innovation / self._innovation_limit)
+            self.motion.widen(innovation / self._innovation_limit)
             prior = self._prior(predicted, wide, dt)
             fits = [self.field.fit(pts, cls, f.state, prior, free_mount=free and j == 0) for j, f in enumerate(fits)]
             chosen = self._select(fits)
@@ -236,7 +237,7 @@ class RobustLocalizer:
             self._mount, self._mount_var = best.mount, np.diag(best.covariance)[3:].copy()
         else:
             self._mount, self._mount_var = prior.mean[3:], 1.0 / np.diag(prior.information)[3:]
-        self.motion.observe(frame.timestamp, best.pose)
+        self.motion.observe(frame.timestamp, best.pose, cov)
         self._previous_bev = frame.features.bev
         numbers = {
             "nn_rmse_m": best.rms,
@@ -305,7 +306,7 @@ class RobustLocalizer:
     ) -> Estimate:
         """No usable measurement: the prediction stands, with its grown covariance."""
         self._pose, self._cov = predicted, cov
-        self.motion.observe(frame.timestamp, predicted)
+        self.motion.observe(frame.timestamp, predicted, cov)
         numbers = {"n_source": 0, "n_skipped": n_skipped, "fitness": 0.0, **covariance_columns(cov)}
         return Estimate(
             frame.index, predicted.copy(), predicted, status, cov, numbers, ViewData(np.zeros((0, 2))), time.perf_counter() - t0
