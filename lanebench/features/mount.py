@@ -67,17 +67,3 @@ class MountModel:
             step[k] += _FD_RAD
             jac[:, :, k] = (self.apply(pts, step) - base) / _FD_RAD
         return base, jac
-
-
-def mount_observable(pts: np.ndarray, lane_width: float, marking_width: float) -> bool:
-    """True when the cloud shows two lines side by side (their spacing changing with range is what
-    reveals pitch and roll); a single line, straight or curved, fits other mounts just as well."""
-    if len(pts) == 0:
-        return False
-    x0, x1 = float(pts[:, 0].min()), float(pts[:, 0].max())
-    band = lane_width / 2
-    for lo in np.arange(x0, x1 - band / 2, band):
-        y = np.sort(pts[(pts[:, 0] >= lo) & (pts[:, 0] < lo + band), 1])
-        if len(y) > 1 and np.any(np.diff(y) > max(lane_width / 2, 4 * marking_width)):
-            return True
-    return False

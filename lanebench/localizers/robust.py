@@ -24,7 +24,7 @@ from lanebench.errors import require
 from lanebench.features.aerial import UnknownRegions
 from lanebench.features.bev_motion import BevMotion
 from lanebench.features.line_classes import classify_pixels, edge_band
-from lanebench.features.mount import MountModel, mount_observable
+from lanebench.features.mount import MountModel
 from lanebench.features.onboard import OnboardExtractor
 from lanebench.features.segment import grid_downsample
 from lanebench.geometry import compose, transform_points, wrap_angle
@@ -209,7 +209,9 @@ class RobustLocalizer:
         if len(pts) < s.min_source_points:
             return self._keep(frame, predicted, cov_pred, "lost", t0, n_skipped=skipped)
         prior = self._prior(predicted, cov_pred, dt)
-        free = self.field.estimate_mount and self.mount_observable(pts)  # else the filtered mount stands
+        free = self.field.estimate_mount and self.mount_observable(
+            pts, cls, np.r_[predicted, prior.mean[3:]]
+        )  # else the filtered mount stands
         fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free)]
         if self._needs_seed(frame):
             predicted, cov_pred = self._seed(frame, fits[0])
@@ -258,9 +260,9 @@ class RobustLocalizer:
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
-    def mount_observable(self, pts: np.ndarray) -> bool:
-        """Whether this frame's cloud can show the camera's pitch and roll (two lines side by side)."""
-        return mount_observable(pts, self.lane_width, self.lanemap.stats.marking_width)
+    def mount_observable(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> bool:
+        """Whether this frame's cloud alone (the weak pose prior) can show the camera's pitch and roll."""
+        return self.field.mount_observable(pts, cls, state, self._weak_pose_information())
 
     def _needs_seed(self, frame: FrameInput) -> bool:
         """Constant velocity with no motion seen yet, and a previous BEV to measure it from."""

@@ -123,6 +123,25 @@ class FieldRegistration:
                 jac[:, 3 + k] = np.einsum("ni,ni->n", direction, dm)
         return e, inlier, jac
 
+    def mount_observable(self, points: np.ndarray, classes: np.ndarray, state: np.ndarray, pose_information: np.ndarray) -> bool:
+        """Whether the cloud pins the camera's pitch and roll apart from the pose: under the mount's marginal
+        uncertainty (the pose free within `pose_information`) the points move by less than their own noise.
+        A single arc does not: another mount fits as well with the pose slid along the arc."""
+        if len(points) == 0:
+            return False
+        s = self.settings
+        jm = self.mount.jacobian(points, state[3:])[1]
+        e, inlier, jac = self.residuals(points, classes, state, mount_jacobian=jm)
+        assert jac is not None
+        w = inlier / (1.0 + (e / s.sigma) ** 2) / (s.sigma**2 * s.correlation)
+        info = (jac * w[:, None]).T @ jac
+        marginal = info[3:, 3:] - info[3:, :3] @ np.linalg.solve(info[:3, :3] + pose_information, info[:3, 3:])
+        if np.linalg.eigvalsh(marginal)[0] <= 0:
+            return False
+        cov = np.linalg.inv(marginal)
+        moved = np.einsum("nik,kl,nil->n", jm, cov, jm)  # mean squared displacement of each point
+        return bool(np.sqrt(np.mean(moved)) < s.sigma)
+
     def cost(self, e: np.ndarray, inlier: np.ndarray) -> float:
         """Robust negative log-likelihood of the residuals (outliers cost as much as the gate)."""
         s = self.settings
