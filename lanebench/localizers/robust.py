@@ -209,10 +209,10 @@ class RobustLocalizer:
         if len(pts) < s.min_source_points:
             return self._keep(frame, predicted, cov_pred, "lost", t0, n_skipped=skipped)
         prior = self._prior(predicted, cov_pred, dt)
-        free = self.field.estimate_mount and self.mount_observable(
-            pts, cls, np.r_[predicted, prior.mean[3:]]
-        )  # else the filtered mount stands
-        fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free)]
+        # the mount is freed only where the image pins it apart from the pose; else the filtered mount stands
+        jm = self.observable_mount(pts, cls, np.r_[predicted, prior.mean[3:]]) if self.field.estimate_mount else None
+        free = jm is not None
+        fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free, mount_jacobian=jm)]
         if self._needs_seed(frame):
             predicted, cov_pred = self._seed(frame, fits[0])
             prior = self._prior(predicted, cov_pred, dt)
@@ -260,9 +260,9 @@ class RobustLocalizer:
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
-    def mount_observable(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> bool:
-        """Whether this frame's cloud alone (the weak pose prior) can show the camera's pitch and roll."""
-        return self.field.mount_observable(pts, cls, state, self._weak_pose_information())
+    def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> np.ndarray | None:
+        """The mount derivative if this frame's cloud alone (the weak pose prior) shows pitch and roll, else None."""
+        return self.field.observable_mount(pts, cls, state, self._weak_pose_information())
 
     def _needs_seed(self, frame: FrameInput) -> bool:
         """Constant velocity with no motion seen yet, and a previous BEV to measure it from."""

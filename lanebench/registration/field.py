@@ -123,12 +123,15 @@ class FieldRegistration:
                 jac[:, 3 + k] = np.einsum("ni,ni->n", direction, dm)
         return e, inlier, jac
 
-    def mount_observable(self, points: np.ndarray, classes: np.ndarray, state: np.ndarray, pose_information: np.ndarray) -> bool:
-        """Whether the cloud pins the camera's pitch and roll apart from the pose: under the mount's marginal
-        uncertainty (the pose free within `pose_information`) the points move by less than their own noise.
-        A single arc does not: another mount fits as well with the pose slid along the arc."""
+    def observable_mount(
+        self, points: np.ndarray, classes: np.ndarray, state: np.ndarray, pose_information: np.ndarray
+    ) -> np.ndarray | None:
+        """The points' (N, 2, 2) mount derivative at `state` if the cloud pins the camera's pitch and roll apart
+        from the pose, else None. Pinned: under the mount's marginal uncertainty (the pose free within
+        `pose_information`) the points move by less than their own noise. A single arc is not: another
+        mount fits as well with the pose slid along the arc. The derivative seeds `fit`."""
         if len(points) == 0:
-            return False
+            return None
         s = self.settings
         jm = self.mount.jacobian(points, state[3:])[1]
         e, inlier, jac = self.residuals(points, classes, state, mount_jacobian=jm)
@@ -137,10 +140,9 @@ class FieldRegistration:
         info = (jac * w[:, None]).T @ jac
         marginal = info[3:, 3:] - info[3:, :3] @ np.linalg.solve(info[:3, :3] + pose_information, info[:3, 3:])
         if np.linalg.eigvalsh(marginal)[0] <= 0:
-            return False
-        cov = np.linalg.inv(marginal)
-        moved = np.einsum("nik,kl,nil->n", jm, cov, jm)  # mean squared displacement of each point
-        return bool(np.sqrt(np.mean(moved)) < s.sigma)
+            return None
+        moved = np.einsum("nik,kl,nil->n", jm, np.linalg.inv(marginal), jm)  # mean squared displacement of each point
+        return jm if np.sqrt(np.mean(moved)) < s.sigma else None
 
     def cost(self, e: np.ndarray, inlier: np.ndarray) -> float:
         """Robust negative log-likelihood of the residuals (outliers cost as much as the gate)."""
@@ -149,10 +151,18 @@ class FieldRegistration:
         return float(0.5 * rho.sum() / s.correlation)
 
     def fit(
-        self, points: np.ndarray, classes: np.ndarray, start: np.ndarray, prior: Prior, *, free_mount: bool | None = None
+        self,
+        points: np.ndarray,
+        classes: np.ndarray,
+        start: np.ndarray,
+        prior: Prior,
+        *,
+        free_mount: bool | None = None,
+        mount_jacobian: np.ndarray | None = None,
     ) -> FieldFit:
         """MAP state from `start` (5-vector) under `prior`; mount entries stay at `start`'s unless estimated
-        (`free_mount` overrides the registration's `estimate_mount` for this call)."""
+        (`free_mount` overrides the registration's `estimate_mount` for this call; `mount_jacobian`, the points'
+        mount derivative at `start`, saves computing it again)."""
         s = self.settings
         mount = self.estimate_mount if free_mount is None else free_mount
         free = np.array([0, 1, 2, 3, 4]) if mount else np.array([0, 1, 2])
@@ -160,10 +170,11 @@ class FieldRegistration:
         lam = prior.information[np.ix_(free, free)]
         info = np.zeros((5, 5))
         iterations = 0
-        jm: np.ndarray | None = None
+        jm = mount_jacobian
         sigmas = self._sigmas()
         for iterations, sigma in enumerate(sigmas, start=1):
-            if mount and (jm is None or iterations % 4 == 1):  # the mount's effect is smooth: relinearise now and then
+            # the mount's effect is smooth: relinearise now and then
+            if mount and (jm is None or (iterations > 1 and iterations % 4 == 1)):
                 jm = self.mount.jacobian(points, state[3:])[1]
             e, inlier, jac = self.residuals(points, classes, state, mount_jacobian=jm if mount else None)
             assert jac is not None
