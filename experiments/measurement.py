@@ -63,8 +63,8 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
             pts, cls, _ = loc.measurement(feats, gt)
             prior = loc.registration_prior(gt)
             t0 = time.perf_counter()
-            free = loc.field.estimate_mount and loc.observable_mount(pts, cls, prior.mean) is not None
-            fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=free)
+            seen = loc.observable_mount(pts, cls, prior.mean) if loc.field.estimate_mount else None
+            fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=seen is not None, observable=seen)
             times[name].append(time.perf_counter() - t0)
             poses[name].append(fit.pose)
             if name.endswith("estimated"):

@@ -31,7 +31,7 @@ from lanebench.geometry import compose, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
 from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate
-from lanebench.registration.field import FieldFit, FieldRegistration, FieldSettings, Prior
+from lanebench.registration.field import FieldFit, FieldRegistration, FieldSettings, ObservableMount, Prior
 
 COLUMNS = (
     *FIT_COLUMNS,
@@ -210,13 +210,13 @@ class RobustLocalizer:
             return self._keep(frame, predicted, cov_pred, "lost", t0, n_skipped=skipped)
         prior = self._prior(predicted, cov_pred, dt)
         # the mount is freed only where the image pins it apart from the pose; else the filtered mount stands
-        jm = self.observable_mount(pts, cls, np.r_[predicted, prior.mean[3:]]) if self.field.estimate_mount else None
-        free = jm is not None
-        fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free, mount_jacobian=jm)]
+        seen = self.observable_mount(pts, cls, np.r_[predicted, prior.mean[3:]]) if self.field.estimate_mount else None
+        free = seen is not None
+        fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free, observable=seen)]
         if self._needs_seed(frame):
             predicted, cov_pred = self._seed(frame, fits[0])
             prior = self._prior(predicted, cov_pred, dt)
-            fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free)]
+            fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free, observable=seen)]
         starts = [predicted, *self._starts(predicted, cov_pred, fits[0].cost)]
         # the mount belongs to the image, not to the candidate: shifted starts keep the prediction's
         fits += [self.field.fit(pts, cls, np.r_[p, fits[0].mount], prior, free_mount=False) for p in starts[1:]]
@@ -228,17 +228,22 @@ class RobustLocalizer:
             wide = cov_pred * (innovation / self._innovation_limit)
             self.motion.widen(innovation / self._innovation_limit)
             prior = self._prior(predicted, wide, dt)
-            fits = [self.field.fit(pts, cls, f.state, prior, free_mount=free and j == 0) for j, f in enumerate(fits)]
+            fits = [
+                self.field.fit(pts, cls, f.state, prior, free_mount=free and j == 0, observable=seen if j == 0 else None)
+                for j, f in enumerate(fits)
+            ]
             chosen = self._select(fits)
             best = fits[chosen]
         cov = best.covariance[:3, :3]
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
         status, degeneracy = self._health(best, cov, innovation, lever)
         self._pose, self._cov = best.pose, cov
-        if free:
-            self._mount, self._mount_var = best.mount, np.diag(best.covariance)[3:].copy()
+        prior_var = 1.0 / np.diag(prior.information)[3:]
+        if seen is not None:  # directions the cloud did not pin keep the prior's spread
+            held = np.eye(2) - seen.basis @ seen.basis.T
+            self._mount, self._mount_var = best.mount, np.diag(best.covariance[3:, 3:] + held @ np.diag(prior_var) @ held)
         else:
-            self._mount, self._mount_var = prior.mean[3:], 1.0 / np.diag(prior.information)[3:]
+            self._mount, self._mount_var = prior.mean[3:], prior_var
         self.motion.observe(frame.timestamp, best.pose, cov)
         self._previous_bev = frame.features.bev
         numbers = {
@@ -260,8 +265,8 @@ class RobustLocalizer:
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
-    def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> np.ndarray | None:
-        """The mount derivative if this frame's cloud alone (the weak pose prior) shows pitch and roll, else None."""
+    def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
+        """The mount directions this frame's cloud alone (the weak pose prior) shows, or None."""
         return self.field.observable_mount(pts, cls, state, self._weak_pose_information())
 
     def _needs_seed(self, frame: FrameInput) -> bool:

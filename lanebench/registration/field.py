@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from lanebench.features.mount import MountModel
 from lanebench.geometry import wrap_angle
@@ -40,6 +41,14 @@ class Prior:
 
     mean: np.ndarray
     information: np.ndarray
+
+
+@dataclass(frozen=True)
+class ObservableMount:
+    """The mount directions a cloud pins (orthonormal (2, k) basis in pitch / roll) and its mount derivative."""
+
+    jacobian: np.ndarray  # (N, 2, 2) derivative of each point by (pitch, roll)
+    basis: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -125,11 +134,13 @@ class FieldRegistration:
 
     def observable_mount(
         self, points: np.ndarray, classes: np.ndarray, state: np.ndarray, pose_information: np.ndarray
-    ) -> np.ndarray | None:
-        """The points' (N, 2, 2) mount derivative at `state` if the cloud pins the camera's pitch and roll apart
-        from the pose, else None. Pinned: under the mount's marginal uncertainty (the pose free within
-        `pose_information`) the points move by less than their own noise. A single arc is not: another
-        mount fits as well with the pose slid along the arc. The derivative seeds `fit`."""
+    ) -> ObservableMount | None:
+        """The mount directions (pitch / roll combinations) this cloud pins apart from the pose, or None.
+
+        Pinned: under the mount's marginal uncertainty along the direction (the pose free within
+        `pose_information`) the points move by less than their own noise. Along a single arc the mount
+        trades with a slide of the pose along the arc, so that direction stays with the prior (Zhang
+        et al.'s solution remapping, on the mount)."""
         if len(points) == 0:
             return None
         s = self.settings
@@ -139,10 +150,13 @@ class FieldRegistration:
         w = inlier / (1.0 + (e / s.sigma) ** 2) / (s.sigma**2 * s.correlation)
         info = (jac * w[:, None]).T @ jac
         marginal = info[3:, 3:] - info[3:, :3] @ np.linalg.solve(info[:3, :3] + pose_information, info[:3, 3:])
-        if np.linalg.eigvalsh(marginal)[0] <= 0:
+        motion = np.einsum("nik,nil->kl", jm, jm) / len(points)  # mean squared point motion per mount direction
+        # per direction v: information v'Mv against point motion v'Dv; pinned when the motion's std is below sigma
+        ratio, vecs = scipy.linalg.eigh(marginal, motion + 1e-12 * np.trace(motion) * np.eye(2))
+        pinned = vecs[:, ratio * s.sigma**2 > 1.0]
+        if pinned.shape[1] == 0:
             return None
-        moved = np.einsum("nik,kl,nil->n", jm, np.linalg.inv(marginal), jm)  # mean squared displacement of each point
-        return jm if np.sqrt(np.mean(moved)) < s.sigma else None
+        return ObservableMount(jm, np.linalg.qr(pinned)[0])
 
     def cost(self, e: np.ndarray, inlier: np.ndarray) -> float:
         """Robust negative log-likelihood of the residuals (outliers cost as much as the gate)."""
@@ -158,19 +172,22 @@ class FieldRegistration:
         prior: Prior,
         *,
         free_mount: bool | None = None,
-        mount_jacobian: np.ndarray | None = None,
+        observable: ObservableMount | None = None,
     ) -> FieldFit:
         """MAP state from `start` (5-vector) under `prior`; mount entries stay at `start`'s unless estimated
-        (`free_mount` overrides the registration's `estimate_mount` for this call; `mount_jacobian`, the points'
-        mount derivative at `start`, saves computing it again)."""
+        (`free_mount` overrides the registration's `estimate_mount` for this call; `observable` limits the
+        estimate to the mount directions the cloud pins and saves computing the mount derivative again)."""
         s = self.settings
         mount = self.estimate_mount if free_mount is None else free_mount
-        free = np.array([0, 1, 2, 3, 4]) if mount else np.array([0, 1, 2])
+        basis = np.zeros((5, 3 + (2 if observable is None else observable.basis.shape[1]) * mount))
+        basis[:3, :3] = np.eye(3)  # reduced parameters -> state: the pose, and the free mount directions
+        if mount:
+            basis[3:, 3:] = np.eye(2) if observable is None else observable.basis
         state = np.asarray(start, dtype=np.float64).copy()
-        lam = prior.information[np.ix_(free, free)]
-        info = np.zeros((5, 5))
+        lam = basis.T @ prior.information @ basis
+        h = np.zeros((basis.shape[1],) * 2)
         iterations = 0
-        jm = mount_jacobian
+        jm = observable.jacobian if observable is not None else None
         sigmas = self._sigmas()
         for iterations, sigma in enumerate(sigmas, start=1):
             # the mount's effect is smooth: relinearise now and then
@@ -179,26 +196,25 @@ class FieldRegistration:
             e, inlier, jac = self.residuals(points, classes, state, mount_jacobian=jm if mount else None)
             assert jac is not None
             w = inlier / (1.0 + (e / sigma) ** 2) / (sigma**2 * s.correlation)
-            jf = jac[:, free]
+            jf = jac @ basis
             h = (jf * w[:, None]).T @ jf
-            info[np.ix_(free, free)] = h
-            grad = jf.T @ (w * e) + lam @ _diff(state, prior.mean)[free]
+            grad = jf.T @ (w * e) + basis.T @ prior.information @ _diff(state, prior.mean)
             try:
-                step = -np.linalg.solve(h + lam, grad)
+                step = basis @ -np.linalg.solve(h + lam, grad)
             except np.linalg.LinAlgError:
                 break
-            state[free] += step
+            state += step
             state[2] = float(wrap_angle(state[2]))
             if sigma == s.sigma and np.all(np.abs(step) < s.tolerance):
                 break
         e, inlier, _ = self.residuals(points, classes, state, jacobian=False)
         dz = _diff(state, prior.mean)
         total = self.cost(e, inlier) + 0.5 * float(dz @ prior.information @ dz)
-        cov = np.zeros((5, 5))
+        info = basis @ h @ basis.T
         try:
-            cov[np.ix_(free, free)] = np.linalg.inv(info[np.ix_(free, free)] + lam)
+            cov = basis @ np.linalg.inv(h + lam) @ basis.T
         except np.linalg.LinAlgError:
-            cov[np.ix_(free, free)] = np.inf
+            cov = np.where(basis @ basis.T != 0, np.inf, 0.0)
         n = len(points)
         return FieldFit(
             state=state,
