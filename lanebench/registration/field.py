@@ -106,10 +106,12 @@ class FieldRegistration:
         state: np.ndarray,
         jacobian: bool = True,
         mount_jacobian: np.ndarray | None = None,
+        ground: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """(signed distance e, inlier mask, (N, 5) de/dstate) at `state`; the mount columns need the
-        points' (N, 2, 2) derivative by pitch and roll (`mount_jacobian`), else they stay 0."""
-        g = self.mount.apply(points, state[3:])
+        points' (N, 2, 2) derivative by pitch and roll (`mount_jacobian`), else they stay 0. `ground`:
+        the points already re-projected with `state`'s mount (a fit with the mount fixed reuses them)."""
+        g = self.mount.apply(points, state[3:]) if ground is None else ground
         jm = mount_jacobian
         c, s = np.cos(state[2]), np.sin(state[2])
         p = np.column_stack([c * g[:, 0] - s * g[:, 1] + state[0], s * g[:, 0] + c * g[:, 1] + state[1]])
@@ -188,12 +190,13 @@ class FieldRegistration:
         h = np.zeros((basis.shape[1],) * 2)
         iterations = 0
         jm = observable.jacobian if observable is not None else None
+        ground = None if mount else self.mount.apply(points, state[3:])  # a fixed mount re-projects once
         sigmas = self._sigmas()
         for iterations, sigma in enumerate(sigmas, start=1):
             # the mount's effect is smooth: relinearise now and then
             if mount and (jm is None or (iterations > 1 and iterations % 4 == 1)):
                 jm = self.mount.jacobian(points, state[3:])[1]
-            e, inlier, jac = self.residuals(points, classes, state, mount_jacobian=jm if mount else None)
+            e, inlier, jac = self.residuals(points, classes, state, mount_jacobian=jm if mount else None, ground=ground)
             assert jac is not None
             w = inlier / (1.0 + (e / sigma) ** 2) / (sigma**2 * s.correlation)
             jf = jac @ basis
@@ -207,7 +210,7 @@ class FieldRegistration:
             state[2] = float(wrap_angle(state[2]))
             if sigma == s.sigma and np.all(np.abs(step) < s.tolerance):
                 break
-        e, inlier, _ = self.residuals(points, classes, state, jacobian=False)
+        e, inlier, _ = self.residuals(points, classes, state, jacobian=False, ground=ground)
         dz = _diff(state, prior.mean)
         total = self.cost(e, inlier) + 0.5 * float(dz @ prior.information @ dz)
         info = basis @ h @ basis.T
