@@ -191,8 +191,11 @@ class ExtractorSettings:
     lane_width: float | None = None
     scale_frames: int = 10
     scale: float | str = 1.0  # extractor.onboard.scale: a factor or 'auto'
+    mount: str | None = None  # None: each localizer's default; fixed | estimated
 
     def __post_init__(self) -> None:
+        mounts = (None, "fixed", "estimated")
+        require(self.mount in mounts, "extractor.mount", f"must be null, 'fixed' or 'estimated', got {self.mount!r}")
         require(self.lane_width is None or self.lane_width > 0, "extractor.lane_width", f"must be > 0, got {self.lane_width}")
         require(self.scale_frames >= 1, "extractor.scale_frames", f"must be >= 1, got {self.scale_frames}")
         scale_ok = self.scale == "auto" or (isinstance(self.scale, float) and self.scale > 0)

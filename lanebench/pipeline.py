@@ -28,9 +28,11 @@ from lanebench.localizers import (
     RobustLocalizer,
     RobustSettings,
 )
+from lanebench.localizers.mount import MountEstimator, MountFilter
 from lanebench.metrics import SuccessCriteria
 from lanebench.recording import MapInfo, Recording
 from lanebench.registration import make_backend
+from lanebench.registration.field import FieldRegistration, map_settings, point_cell, weak_pose_information
 
 
 @dataclass
@@ -73,11 +75,29 @@ class Pipeline:
         unknown = self.aerial.unknown.mask | self.aerial.wide  # a marking under glare or crossing a light streak is not seen
         return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, clean=clean, unknown=unknown)
 
+    @property
+    def mount_choice(self) -> str | None:
+        """`extractor.mount`: fixed | estimated, or None for each method's own default (paper fixed, robust estimated)."""
+        return self.cfg.extractor.get("mount")  # validated with the config (config.ExtractorSettings)
+
     def make_localizer(self) -> Localizer:
         """The localizer the config names (`localizer.name`)."""
         if str(self.cfg.localizer.name) == "paper":
-            return self.localizer()
-        return self.robust()
+            return self.localizer(mount=self.mount_estimator() if self.mount_choice == "estimated" else None)
+        return self.robust(**({"mount": self.mount_choice} if self.mount_choice else {}))
+
+    def mount_estimator(self) -> MountEstimator:
+        """Per-frame pitch / roll from this map for a method that registers the pose on its own."""
+        s = RobustSettings()
+        lane_width = self.lane_width
+        require(lane_width is not None, "extractor.lane_width", "extractor.mount=estimated needs dataset.yaml lane_width")
+        assert lane_width is not None
+        res = max(self.extractor.bev.spec.resolution, self.map_resolution)
+        registration = FieldRegistration(
+            self.lanemap, MountModel(self.recording.camera, self.scale), map_settings(self.lanemap, res, lane_width)
+        )
+        spread = MountFilter(np.radians(s.mount_sigma_deg), np.radians(s.mount_rate_deg_s))
+        return MountEstimator(registration, spread, weak_pose_information(lane_width), point_cell(self.lanemap))
 
     def robust(self, **settings: Any) -> RobustLocalizer:
         """The robust tracker on this map; `settings` override RobustSettings fields."""
@@ -100,9 +120,16 @@ class Pipeline:
             self.lanemap.unknown,
         )
 
-    def localizer(self, backend: str | None = None, offsets: np.ndarray | None = None, **settings: Any) -> PaperLocalizer:
+    def localizer(
+        self,
+        backend: str | None = None,
+        offsets: np.ndarray | None = None,
+        mount: MountEstimator | None = None,
+        **settings: Any,
+    ) -> PaperLocalizer:
         """The paper's localizer on this map with the configured (or another named) backend; `settings`
-        override LocalizerSettings fields and `offsets` (Kx3) replaces the initial-pose pattern."""
+        override LocalizerSettings fields, `offsets` (Kx3) replaces the initial-pose pattern and `mount`
+        re-projects each frame with its estimated pitch / roll."""
         backend_cfg = self.cfg.backend if backend in (None, self.cfg.backend.name) else compose([f"backend={backend}"]).backend
         return PaperLocalizer(
             self.aerial.points,
@@ -110,6 +137,7 @@ class Pipeline:
             replace(self.settings, **settings),
             self.aerial.unknown,
             offsets=offsets,
+            mount=mount,
         )
 
 

@@ -1,6 +1,7 @@
 # Lane-feature extraction as in the paper (onboard BEV and aerial map).
 lane_width: null   # metres between adjacent marking centres, if dataset.yaml has none
 scale_frames: 10   # frames used by onboard.scale=auto
+mount: null        # null: each localizer's default (paper: camera.yaml fixed; robust: estimated) | fixed | estimated (per-frame pitch / roll)
 onboard:
   scale: 1.0       # vehicle-frame scale factor for lane-width consistency, or 'auto'
   voxel: 0.0       # voxel downsampling (metres); 0 keeps every marking pixel

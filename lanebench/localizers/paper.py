@@ -4,7 +4,9 @@ Faithful default: the next frame's predicted pose is this frame's result (no mot
 `motion="odometry"` composes the odometry increment onto it instead. A frame with too few
 lane or map points, or whose best ICP is not usable, keeps the prediction and is flagged.
 Onboard points that the prediction places in map regions with no information (suppressed
-glare) are left out of registration and scoring when `skip_unknown` is on.
+glare) are left out of registration and scoring when `skip_unknown` is on. With
+`extractor.mount=estimated` (not the paper's) each frame is first re-projected with its own
+camera pitch and roll (localizers/mount.py).
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import numpy as np
 from lanebench.errors import require
 from lanebench.features.aerial import UnknownRegions
 from lanebench.geometry import compose, transform_points
-from lanebench.localizers.base import FIT_COLUMNS, Estimate, FrameInput, ViewData
+from lanebench.localizers.base import FIT_COLUMNS, MOUNT_COLUMNS, Estimate, FrameInput, ViewData
+from lanebench.localizers.mount import MountEstimator
 from lanebench.registration import Registration, RegistrationResult
 
 
@@ -104,11 +107,14 @@ class PaperLocalizer:
     settings: LocalizerSettings = field(default_factory=LocalizerSettings)
     unknown: UnknownRegions | None = None
     offsets: np.ndarray | None = None  # explicit Kx3 initial-pose offsets; None = the settings' pattern
+    mount: MountEstimator | None = None  # extractor.mount=estimated: re-project each frame with its own pitch / roll
     name: str = "paper"
     columns: tuple[str, ...] = (*FIT_COLUMNS, "n_roi")
 
     def __post_init__(self) -> None:
         self.settings.validate()
+        if self.mount is not None:
+            self.columns = (*self.columns, *MOUNT_COLUMNS)
         s = self.settings
         if self.offsets is None:
             self.offsets = initial_offsets(s.n_initial, s.spread_xy, np.radians(s.spread_yaw_deg), s.pattern, s.seed)
@@ -119,6 +125,8 @@ class PaperLocalizer:
         """First frame starts from `pose` (the paper: a known initial pose)."""
         self._pose = np.asarray(pose, dtype=np.float64).copy()
         self._first = True
+        if self.mount is not None:
+            self.mount.reset()
 
     def update(self, frame: FrameInput) -> Estimate:
         """Predict (previous result, plus odometry if enabled), then localize this frame from there."""
@@ -126,7 +134,10 @@ class PaperLocalizer:
         self._first = False
         if frame.features is None:
             return Estimate(frame.index, predicted.copy(), predicted, "unreadable", None, {}, ViewData(np.zeros((0, 2))))
-        est = self.step(frame.index, frame.features.points, predicted)
+        points, offsets = frame.features.points, None
+        if self.mount is not None:
+            points, offsets = self.mount.correct(points, predicted, frame.timestamp)
+        est = self.step(frame.index, points, predicted)
         self._pose = est.pose
         best = est.best
         numbers = {
@@ -139,7 +150,9 @@ class PaperLocalizer:
             "n_skipped": est.n_skipped,
             "n_roi": len(est.roi_points),
         }
-        view = ViewData(frame.features.points, est.roi_points, est.roi_polygon, est.initial_guesses)
+        if offsets is not None:
+            numbers.update(dict(zip(MOUNT_COLUMNS, np.degrees(offsets).tolist(), strict=True)))
+        view = ViewData(points, est.roi_points, est.roi_polygon, est.initial_guesses)
         return Estimate(est.frame, est.pose, predicted, est.status, None, numbers, view, est.register_time_s)
 
     def summary(self) -> dict[str, Any]:

@@ -29,9 +29,26 @@ from lanebench.features.onboard import OnboardExtractor
 from lanebench.features.segment import grid_downsample
 from lanebench.geometry import compose, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
-from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
+from lanebench.localizers.base import (
+    COVARIANCE_COLUMNS,
+    FIT_COLUMNS,
+    MOUNT_COLUMNS,
+    Estimate,
+    FrameInput,
+    ViewData,
+    covariance_columns,
+)
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate
-from lanebench.registration.field import FieldFit, FieldRegistration, FieldSettings, ObservableMount, Prior
+from lanebench.localizers.mount import MountFilter
+from lanebench.registration.field import (
+    FieldFit,
+    FieldRegistration,
+    ObservableMount,
+    Prior,
+    map_settings,
+    point_cell,
+    weak_pose_information,
+)
 
 COLUMNS = (
     *FIT_COLUMNS,
@@ -39,8 +56,7 @@ COLUMNS = (
     "candidate",
     "innovation_nis",
     "degeneracy",
-    "pitch_offset_deg",
-    "roll_offset_deg",
+    *MOUNT_COLUMNS,
     *COVARIANCE_COLUMNS,
 )
 INNOVATION_PROBABILITY = 0.999  # a correction beyond this chi-square quantile disagrees with the prediction
@@ -96,20 +112,15 @@ class RobustLocalizer:
     def __post_init__(self) -> None:
         s = self.settings
         s.validate()
-        stats = self.lanemap.stats
         res = max(self.extractor.bev.spec.resolution, self.lanemap.info.resolution)
-        self.cell = stats.marking_width / 2  # one point per half marking width ...
-        # ... so a marking-width patch (the scale of blur and paint edges) holds (w / cell)^2 = 4 correlated points
+        self.cell = point_cell(self.lanemap)
         self.field = FieldRegistration(
             self.lanemap,
             self.mount_model,
-            FieldSettings(
-                sigma=float(np.hypot(stats.marking_width / np.sqrt(12), res)),  # uniform paint width + pixel
-                gate=self.lane_width / 4,  # farther than a quarter lane from its line: belongs to no line
-                correlation=(stats.marking_width / self.cell) ** 2,
-            ),
+            map_settings(self.lanemap, res, self.lane_width),
             estimate_mount=s.mount == "estimated",
         )
+        self.mount_filter = MountFilter(np.radians(s.mount_sigma_deg), np.radians(s.mount_rate_deg_s))
         self.motion = MotionModel(Motion(s.motion), s.odometry_noise, s.velocity_noise)
         self._resolved = Motion(s.motion)
         self._edge = edge_band(self.extractor.roi)
@@ -121,8 +132,7 @@ class RobustLocalizer:
         s = self.settings
         self._pose = np.asarray(pose, dtype=np.float64).copy()
         self._cov = np.diag([s.init_sigma_xy**2] * 2 + [np.radians(s.init_sigma_yaw_deg) ** 2])
-        self._mount = np.zeros(2)
-        self._mount_var = np.full(2, np.radians(s.mount_sigma_deg) ** 2)
+        self.mount_filter.reset()
         self._first = True
         self._last_t: float | None = None
         self._previous_bev: np.ndarray | None = None
@@ -147,24 +157,15 @@ class RobustLocalizer:
             pts, cls = pts[~out], cls[~out]
         return pts, cls, skipped
 
-    def _mount_prior(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """(mean, variance) of this frame's pitch / roll: last estimate + random walk, pulled to calibration."""
-        s = self.settings
-        var_walk = self._mount_var + (np.radians(s.mount_rate_deg_s) * dt) ** 2
-        var_cal = np.radians(s.mount_sigma_deg) ** 2
-        var = 1.0 / (1.0 / var_walk + 1.0 / var_cal)
-        return var * self._mount / var_walk, var
-
     def _prior(self, predicted: np.ndarray, cov: np.ndarray, dt: float) -> Prior:
-        mean_m, var_m = self._mount_prior(dt)
+        mean_m, var_m = self.mount_filter.prior(dt)
         info = np.zeros((5, 5))
         info[:3, :3] = np.linalg.inv(cov) if self.settings.fusion else self._weak_pose_information()
         info[3:, 3:] = np.diag(1.0 / var_m)
         return Prior(np.r_[predicted, mean_m], info)
 
     def _weak_pose_information(self) -> np.ndarray:
-        """A pose prior weak enough never to matter where the markings speak (a lane width, 30 degrees)."""
-        return np.diag([1.0 / self.lane_width**2] * 2 + [1.0 / np.radians(30.0) ** 2])
+        return weak_pose_information(self.lane_width)
 
     def registration_prior(self, pose: np.ndarray) -> Prior:
         """Registration alone from `pose`: the weak pose prior and camera.yaml's mount with its calibration spread."""
@@ -238,12 +239,7 @@ class RobustLocalizer:
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
         status, degeneracy = self._health(best, cov, innovation, lever)
         self._pose, self._cov = best.pose, cov
-        prior_var = 1.0 / np.diag(prior.information)[3:]
-        if seen is not None:  # directions the cloud did not pin keep the prior's spread
-            held = np.eye(2) - seen.basis @ seen.basis.T
-            self._mount, self._mount_var = best.mount, np.diag(best.covariance[3:, 3:] + held @ np.diag(prior_var) @ held)
-        else:
-            self._mount, self._mount_var = prior.mean[3:], prior_var
+        self.mount_filter.update(prior.mean[3:], 1.0 / np.diag(prior.information)[3:], fits[0], seen)
         self.motion.observe(frame.timestamp, best.pose, cov)
         self._previous_bev = frame.features.bev
         numbers = {

@@ -73,6 +73,27 @@ class FieldFit:
         return self.state[3:].copy()
 
 
+def point_cell(lanemap: LaneMap) -> float:
+    """Metres between the points a cloud is thinned to: half the map's marking width, so that a
+    marking-width patch (the scale of blur and paint edges) holds 4 correlated points."""
+    return lanemap.stats.marking_width / 2
+
+
+def map_settings(lanemap: LaneMap, resolution: float, lane_width: float) -> FieldSettings:
+    """The residual model on a map: from its measured marking width, the pixel size and the lane width."""
+    w = lanemap.stats.marking_width
+    return FieldSettings(
+        sigma=float(np.hypot(w / np.sqrt(12), resolution)),  # uniform paint width + pixel
+        gate=lane_width / 4,  # farther than a quarter lane from its line: belongs to no line
+        correlation=(w / point_cell(lanemap)) ** 2,
+    )
+
+
+def weak_pose_information(lane_width: float) -> np.ndarray:
+    """A (3, 3) pose prior weak enough never to matter where the markings speak (a lane width, 30 degrees)."""
+    return np.diag([1.0 / lane_width**2] * 2 + [1.0 / np.radians(30.0) ** 2])
+
+
 def _diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = a - b
     d[2] = wrap_angle(d[2])
