@@ -4,7 +4,8 @@ No localizer can be more accurate than the lane cloud it registers. For camera w
 0, 0.5, 1, 1.5 and 2° (pitch and roll) on every built-in track, each frame is registered once from
 its true pose: the paper's ICP (K = 1, camera.yaml's mount), the robust tracker's likelihood-field
 registration with camera.yaml's mount, and the same with the per-frame pitch / roll estimated
-jointly (where the frame shows two lines side by side; else camera.yaml's). Recordings are whole
+jointly: in the directions the frame pins apart from the pose (the robust tracker's rule; the others
+stay at camera.yaml's, with no earlier frame to carry them), and in every direction. Recordings are whole
 laps at 3 fps (about 100 frames spread around each lap).
 Writes results/measurement.md and measurement.png.
 
@@ -34,6 +35,8 @@ from lanebench.pipeline import Pipeline, build_pipeline
 
 AMPLITUDES = (0.0, 0.5, 1.0, 1.5, 2.0)
 STRICT = SuccessCriteria(position_m=0.05, heading_deg=2.0)
+PINNED = "field, mount estimated (directions the frame pins)"  # the robust tracker's rule
+EVERY = "field, mount estimated (every direction)"
 
 
 def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
@@ -46,11 +49,16 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
     truth_mount = pd.read_csv(rec.root / rec.extra["truth"]["mount_wobble"])
     paper = pipe.localizer(n_initial=1)
     paper_features = paper_extractor(pipe)
-    methods = {"field, mount fixed": pipe.robust(mount="fixed"), "field, mount estimated": pipe.robust(mount="estimated")}
+    estimating = pipe.robust(mount="estimated")
+    methods = {  # name: (registration, which mount directions are estimated)
+        "field, mount fixed": (pipe.robust(mount="fixed"), "none"),
+        PINNED: (estimating, "pinned"),
+        EVERY: (estimating, "all"),
+    }
     lw = float(pipe.lane_width)
     poses: dict[str, list[np.ndarray]] = {"paper ICP (K=1), mount fixed": [], **{k: [] for k in methods}}
     times: dict[str, list[float]] = {k: [] for k in poses}
-    pitch_err = []
+    pitch_err: dict[str, list[float]] = {k: [] for k in methods}
     for i in range(len(rec)):
         gt = rec.groundtruth.pose(i)
         image = rec.image(i)
@@ -59,16 +67,16 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
         t0 = time.perf_counter()
         poses["paper ICP (K=1), mount fixed"].append(paper.step(i, source, gt).pose)
         times["paper ICP (K=1), mount fixed"].append(time.perf_counter() - t0)
-        for name, loc in methods.items():
+        for name, (loc, directions) in methods.items():
             pts, cls, _ = loc.measurement(feats, gt)
             prior = loc.registration_prior(gt)
             t0 = time.perf_counter()
-            seen = loc.observable_mount(pts, cls, prior.mean) if loc.field.estimate_mount else None
-            fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=seen is not None, observable=seen)
+            seen = loc.observable_mount(pts, cls, prior.mean) if directions == "pinned" else None
+            free = directions == "all" or seen is not None
+            fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=free, observable=seen)
             times[name].append(time.perf_counter() - t0)
             poses[name].append(fit.pose)
-            if name.endswith("estimated"):
-                pitch_err.append(abs(np.degrees(fit.mount[0]) - truth_mount.pitch_offset_deg[i]))
+            pitch_err[name].append(abs(np.degrees(fit.mount[0]) - truth_mount.pitch_offset_deg[i]))
     out = []
     gts = rec.groundtruth.poses
     for name, p in poses.items():
@@ -83,7 +91,7 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
                 "lateral med mm": 1e3 * float(e.lateral_error_m.abs().median()),
                 "longitudinal med mm": 1e3 * float(e.longitudinal_error_m.abs().median()),
                 "heading med deg": float(e.heading_error_deg.abs().median()),
-                "pitch err med deg": float(np.median(pitch_err)) if name.endswith("estimated") else np.nan,
+                "pitch err med deg": float(np.median(pitch_err[name])) if name in (PINNED, EVERY) else np.nan,
                 "ms per registration": 1e3 * float(np.median(times[name])),
             }
         )
@@ -105,10 +113,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     for track in tracks:
         for w in amplitudes:
             rows += floor(track, w, world)
-            print(pd.DataFrame(rows[-3:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
+            print(pd.DataFrame(rows[-4:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
     table = pd.DataFrame(rows)
     fixed = table[table.method == "field, mount fixed"].set_index(["track", "wobble deg"])["ms per registration"]
-    est = table[table.method == "field, mount estimated"].set_index(["track", "wobble deg"])["ms per registration"]
+    est = table[table.method == PINNED].set_index(["track", "wobble deg"])["ms per registration"]
     cost = float((est - fixed).median())
     notes = (
         "One registration from the true pose on every frame; success = position error < 5 cm and heading error < 2°. "
@@ -121,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 def plot(table: pd.DataFrame, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    for method, style in zip(table.method.unique(), ("-o", "--s", "-^"), strict=False):
+    for method, style in zip(table.method.unique(), ("-o", "--s", "-^", ":v"), strict=False):
         sub = table[table.method == method].groupby("wobble deg")
         axes[0].plot(sub["success"].min(), style, label=method)
         axes[1].plot(sub["heading med deg"].max(), style, label=method)
