@@ -14,6 +14,7 @@ import pytest
 from lanebench.app import run
 from lanebench.camera import Camera, Intrinsics, Mount
 from lanebench.config import compose
+from lanebench.errors import ConfigError
 from lanebench.features.aerial import AerialSettings, extract_aerial
 from lanebench.features.mount import MountModel
 from lanebench.geometry import compose as compose_pose
@@ -253,3 +254,17 @@ def test_robust_tracks_a_short_recording_the_paper_does_not(synthetic_recording:
     assert table[["x", "y", "yaw", "cov_xx", "cov_yy", "cov_yawyaw"]].notna().all().all()
     assert set(table.status) <= {"ok", "degenerate", "lost"} and (table.status == "ok").mean() > 0.9
     assert {"pitch_error_deg_median", "nees_mean"} <= set(robust)
+
+
+def test_paper_localizer_with_the_mount_estimated(synthetic_recording: Path, tmp_path: Path) -> None:
+    """extractor.mount=estimated re-projects the paper's frames with their own pitch: the per-frame pitch follows
+    the generator's wobble, and tracking is no worse than with camera.yaml's mount."""
+    common = ["dataset=folder", f"dataset.path={synthetic_recording}", "logging.rerun=false", "logging.progress=false"]
+    estimated = run(compose([*common, "extractor.mount=estimated"]), tmp_path / "estimated").summary
+    fixed = run(compose(common), tmp_path / "fixed").summary
+    table = pd.read_csv(tmp_path / "estimated" / "per_frame.csv")
+    assert table.pitch_offset_deg.notna().all() and table.pitch_offset_deg.abs().max() > 0.1
+    assert estimated["pitch_error_deg_median"] < 0.2
+    assert estimated["success_rate"] >= fixed["success_rate"] - 0.02, (estimated["success_rate"], fixed["success_rate"])
+    with pytest.raises(ConfigError, match=r"extractor\.mount"):
+        build_pipeline(compose([*common, "extractor.mount=sometimes"]))
