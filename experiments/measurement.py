@@ -72,7 +72,7 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
             prior = loc.registration_prior(gt)
             t0 = time.perf_counter()
             seen = loc.observable_mount(pts, cls, prior.mean) if directions == "pinned" else None
-            free = directions == "all" or seen is not None
+            free = directions == "all" or (seen is not None and seen.any)
             fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=free, observable=seen)
             times[name].append(time.perf_counter() - t0)
             poses[name].append(fit.pose)

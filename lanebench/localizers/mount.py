@@ -44,7 +44,7 @@ class MountFilter:
 
     def update(self, prior_mean: np.ndarray, prior_var: np.ndarray, fit: FieldFit, seen: ObservableMount | None) -> None:
         """Take a fit's mount where the frame pinned it; directions it did not pin keep the prior's spread."""
-        if seen is None:
+        if seen is None or not seen.any:
             self.mean, self.var = prior_mean.copy(), prior_var.copy()
             return
         held = np.eye(2) - seen.basis @ seen.basis.T
@@ -74,7 +74,7 @@ class MountEstimator:
         cls = np.full(len(few), LineClass.UNKNOWN, np.int8)
         state = np.r_[predicted, mean]
         seen = self.field.observable_mount(few, cls, state, self.weak_pose_information)
-        if seen is None:
+        if seen is None or not seen.any:
             self.filter.mean, self.filter.var = mean, var
         else:
             info = np.zeros((5, 5))

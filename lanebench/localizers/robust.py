@@ -212,7 +212,7 @@ class RobustLocalizer:
         prior = self._prior(predicted, cov_pred, dt)
         # the mount is freed only where the image pins it apart from the pose; else the filtered mount stands
         seen = self.observable_mount(pts, cls, np.r_[predicted, prior.mean[3:]]) if self.field.estimate_mount else None
-        free = seen is not None
+        free = seen is not None and seen.any
         fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free, observable=seen)]
         if self._needs_seed(frame):
             predicted, cov_pred = self._seed(frame, fits[0])
@@ -236,6 +236,8 @@ class RobustLocalizer:
             chosen = self._select(fits)
             best = fits[chosen]
         cov = best.covariance[:3, :3]
+        if seen is not None:  # the mount directions this frame could not pin stay uncertain: so is the pose
+            cov = cov + seen.held_spread(prior)
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
         status, degeneracy = self._health(best, cov, innovation, lever)
         self._pose, self._cov = best.pose, cov

@@ -45,10 +45,24 @@ class Prior:
 
 @dataclass(frozen=True)
 class ObservableMount:
-    """The mount directions a cloud pins (orthonormal (2, k) basis in pitch / roll) and its mount derivative."""
+    """The mount directions a cloud pins (orthonormal (2, k) basis in pitch / roll, k = 0 for none), its
+    mount derivative and the cloud's (5, 5) information at the state it was computed at."""
 
     jacobian: np.ndarray  # (N, 2, 2) derivative of each point by (pitch, roll)
     basis: np.ndarray
+    information: np.ndarray
+
+    @property
+    def any(self) -> bool:
+        return self.basis.shape[1] > 0
+
+    def held_spread(self, prior: Prior) -> np.ndarray:
+        """(3, 3) pose covariance the mount directions left at the prior add (a considered parameter): the pose
+        shift each held direction causes, times the prior's spread along it."""
+        held = np.eye(2) - self.basis @ self.basis.T
+        spread = held @ np.diag(1.0 / np.diag(prior.information)[3:]) @ held
+        shift = np.linalg.solve(self.information[:3, :3] + prior.information[:3, :3], self.information[:3, 3:])
+        return shift @ spread @ shift.T
 
 
 @dataclass(frozen=True)
@@ -158,7 +172,7 @@ class FieldRegistration:
     def observable_mount(
         self, points: np.ndarray, classes: np.ndarray, state: np.ndarray, pose_information: np.ndarray
     ) -> ObservableMount | None:
-        """The mount directions (pitch / roll combinations) this cloud pins apart from the pose, or None.
+        """The mount directions (pitch / roll combinations) this cloud pins apart from the pose (None: no points).
 
         Pinned: under the mount's marginal uncertainty along the direction (the pose free within
         `pose_information`) the points move by less than their own noise. Along a single arc the mount
@@ -177,9 +191,7 @@ class FieldRegistration:
         # per direction v: information v'Mv against point motion v'Dv; pinned when the motion's std is below sigma
         ratio, vecs = scipy.linalg.eigh(marginal, motion + 1e-12 * np.trace(motion) * np.eye(2))
         pinned = vecs[:, ratio * s.sigma**2 > 1.0]
-        if pinned.shape[1] == 0:
-            return None
-        return ObservableMount(jm, np.linalg.qr(pinned)[0])
+        return ObservableMount(jm, np.linalg.qr(pinned)[0] if pinned.shape[1] else pinned, info)
 
     def cost(self, e: np.ndarray, inlier: np.ndarray) -> float:
         """Robust negative log-likelihood of the residuals (outliers cost as much as the gate)."""
@@ -201,7 +213,7 @@ class FieldRegistration:
         (`free_mount` overrides the registration's `estimate_mount` for this call; `observable` limits the
         estimate to the mount directions the cloud pins and saves computing the mount derivative again)."""
         s = self.settings
-        mount = self.estimate_mount if free_mount is None else free_mount
+        mount = (self.estimate_mount if free_mount is None else free_mount) and (observable is None or observable.any)
         basis = np.zeros((5, 3 + (2 if observable is None else observable.basis.shape[1]) * mount))
         basis[:3, :3] = np.eye(3)  # reduced parameters -> state: the pose, and the free mount directions
         if mount:
