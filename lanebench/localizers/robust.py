@@ -236,10 +236,13 @@ class RobustLocalizer:
             chosen = self._select(fits)
             best = fits[chosen]
         cov = best.covariance[:3, :3]
-        if seen is not None:  # the mount directions this frame could not pin stay uncertain: so is the pose
-            cov = cov + seen.held_spread(prior)
+        # The mount directions this frame could not pin stay uncertain, and so does the pose: the reported
+        # covariance considers them. The filter keeps the fit's own: that error is slow (the mount wobbles
+        # smoothly), and feeding it to the motion model as fresh noise every frame loosened the prior
+        # until the pose slid along single arcs (rectangle at 30 fps, constant velocity: 94 -> 43 %).
+        reported = cov + seen.held_spread(prior) if seen is not None else cov
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
-        status, degeneracy = self._health(best, cov, innovation, lever)
+        status, degeneracy = self._health(best, reported, innovation, lever)
         self._pose, self._cov = best.pose, cov
         self.mount_filter.update(prior.mean[3:], 1.0 / np.diag(prior.information)[3:], fits[0], seen)
         self.motion.observe(frame.timestamp, best.pose, cov)
@@ -258,10 +261,10 @@ class RobustLocalizer:
             "degeneracy": degeneracy,
             "pitch_offset_deg": float(np.degrees(best.mount[0])),
             "roll_offset_deg": float(np.degrees(best.mount[1])),
-            **covariance_columns(cov),
+            **covariance_columns(reported),
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
-        return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
+        return Estimate(frame.index, best.pose, predicted, status, reported, numbers, view, time.perf_counter() - t0)
 
     def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
         """The mount directions this frame's cloud alone (the weak pose prior) shows, or None."""
