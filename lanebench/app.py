@@ -152,6 +152,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
             map_extent=rec.map_info.extent,
             recording_name=rec.name,
             jpeg_quality=int(cfg.logging.jpeg_quality),
+            image_every=int(cfg.logging.image_every),
             bev_spec=extractor.bev.spec,
         )
 

@@ -207,9 +207,11 @@ class LoggingSettings:
     map_image: bool = True
     jpeg_quality: int = 80
     progress: bool = True
+    image_every: int = 1
 
     def __post_init__(self) -> None:
         require(1 <= self.jpeg_quality <= 100, "logging.jpeg_quality", f"must be within [1, 100], got {self.jpeg_quality}")
+        require(self.image_every >= 1, "logging.image_every", f"must be >= 1, got {self.image_every}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -10,14 +10,21 @@ point: this is the likelihood field the robust tracker and the particle filter s
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import IntEnum
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from lanebench.features.segment import component_shapes
 from lanebench.recording import MapInfo
+
+TILE_BITS = 4
+TILE = 1 << TILE_BITS  # side of a stored nearest-table tile (pixels)
+BLOCK = 32 * TILE  # side of the blocks the ridge, normals and tables are computed in
+STRIP_ROWS = 2048  # rows per strip when labelling components (cut only on empty rows)
 
 
 class LineClass(IntEnum):
@@ -44,11 +51,25 @@ class MapStats:
 
 @dataclass
 class NearestTable:
-    """Nearest marking pixel of every map cell for one class (labels into the class's pixel list)."""
+    """Nearest centre-ridge pixel of one class for every map cell within `band` of one, stored in square
+    tiles that exist only where such cells are (memory follows the paint, not the map's area)."""
 
-    labels: np.ndarray  # (H, W) int32, 0 = no marking of this class at all
-    world: np.ndarray  # (M + 1, 2) float64 world position of each label (row 0 unused)
+    world: np.ndarray  # (M + 1, 2) float64 world position of each label (row 0: no marking)
     normal: np.ndarray  # (M + 1, 2) float64 unit line normal at each label
+    directory: np.ndarray  # (ceil(H / TILE), ceil(W / TILE)) int32 tile slot, -1 = no cell of the tile is in the band
+    cells: np.ndarray  # (S * TILE * TILE,) uint8 rank of each cell's label among its tile's candidates
+    first: np.ndarray  # (S,) int64 where each tile's candidates start in `candidates`
+    candidates: np.ndarray  # int32 labels (0 = none within the band) per tile, tile after tile
+
+    def labels(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Label (0 = no marking within the band) of the map cells at integer rows v, columns u."""
+        slot = self.directory[v >> TILE_BITS, u >> TILE_BITS]
+        ok = slot >= 0
+        if not ok.any():
+            return np.zeros(len(v), np.int64)
+        s = np.where(ok, slot, 0).astype(np.int64)
+        rank = self.cells.take((s << (2 * TILE_BITS)) + ((v & (TILE - 1)) << TILE_BITS) + (u & (TILE - 1)))
+        return np.where(ok, self.candidates.take(self.first.take(s) + rank), 0)
 
 
 def _split_short_long(lengths: np.ndarray) -> float | None:
@@ -79,15 +100,176 @@ def centre_ridge(sel: np.ndarray) -> np.ndarray:
     return sel & (dist >= cv2.dilate(dist, np.ones((3, 3), np.uint8)) - 1e-3)
 
 
+def _strips(mask: np.ndarray, rows: int) -> list[tuple[int, int]]:
+    """Row ranges of at least `rows` rows that start and end on an empty row of the mask (neighbours share
+    it): no 8-connected blob crosses or touches a cut, so each is labelled whole inside one range."""
+    h = mask.shape[0]
+    empty = np.concatenate([~mask[r : r + rows].any(axis=1) for r in range(0, h, rows)])
+    out, start = [], 0
+    while start + rows < h:
+        later = np.flatnonzero(empty[start + rows :])
+        if not len(later):
+            break
+        cut = start + rows + int(later[0])
+        out.append((start, cut + 1))
+        start = cut
+    return [*out, (start, h)]
+
+
+@dataclass
+class _Components:
+    """Shapes of the mask's 8-connected blobs (index 0 = background), labelled strip by strip."""
+
+    area: np.ndarray
+    perimeter: np.ndarray
+    cut: np.ndarray  # touches suppressed glare
+    sum_col: np.ndarray  # pixel column and row sums (centroids)
+    sum_row: np.ndarray
+    strips: list[tuple[int, int, int, np.ndarray]]  # (first row, end row, label offset, labels of its marking pixels)
+
+    @classmethod
+    def of(cls, mask: np.ndarray, glare: np.ndarray | None) -> _Components:
+        h = mask.shape[0]
+        with_glare = glare is not None and bool(glare.any())
+        parts: list[list[np.ndarray]] = [[np.zeros(1)], [np.ones(1)], [np.zeros(1, bool)], [np.zeros(1)], [np.zeros(1)]]
+        strips, offset = [], 0
+        for r0, r1 in _strips(mask, STRIP_ROWS):
+            labels, area, perim = component_shapes(mask[r0:r1])
+            n = len(area)
+            rr, cc = np.nonzero(mask[r0:r1])
+            lab = labels[rr, cc]
+            cut = np.zeros(n, bool)
+            if with_glare:  # a 5x5 dilation reaches 2 rows beyond the strip
+                g0, g1 = max(r0 - 2, 0), min(r1 + 2, h)
+                near = cv2.dilate(glare[g0:g1], np.ones((5, 5), np.uint8))[r0 - g0 : r0 - g0 + r1 - r0] > 0
+                cut[np.unique(labels[near & (mask[r0:r1] > 0)])] = True
+            for acc, v in zip(parts, (area, perim, cut, np.bincount(lab, cc, n), np.bincount(lab, rr + r0, n)), strict=True):
+                acc.append(v[1:])
+            strips.append((r0, r1, offset, lab))
+            offset += n - 1
+        area, perim, cut, sc, sr = (np.concatenate(p) for p in parts)
+        return cls(area, perim, cut, sc, sr, strips)
+
+
+def _blocks(shape: tuple[int, ...], side: int, halo: int) -> Iterator[tuple[slice, slice, slice, slice]]:
+    """(window rows, window cols, core rows, core cols within the window) of side x side blocks grown by `halo`."""
+    h, w = shape[:2]
+    for r in range(0, h, side):
+        for c in range(0, w, side):
+            r0, c0 = max(r - halo, 0), max(c - halo, 0)
+            r1, c1 = min(r + side + halo, h), min(c + side + halo, w)
+            yield (
+                slice(r0, r1),
+                slice(c0, c1),
+                slice(r - r0, min(r + side, h) - r0),
+                slice(c - c0, min(c + side, w) - c0),
+            )
+
+
+def _ridges(classes: np.ndarray, sigma_px: float) -> dict[LineClass, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per class, the (rows, cols, Mx2 unit normal in image u, -v) of its centre-ridge pixels in row-major
+    order, computed block by block with a halo wider than the normals' smoothing (same values as whole)."""
+    halo = 2 * (int(np.ceil(4 * sigma_px)) + 1) + 4  # two Gaussian blurs of radius 4 sigma and a 3x3 Sobel
+    found: dict[LineClass, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {c: [] for c in LineClass}
+    for wr, wc, cr, cc in _blocks(classes.shape, BLOCK, halo):
+        win = classes[wr, wc]
+        if not (win[cr, cc] >= 0).any():
+            continue
+        nu, nv = _normals((win >= 0).astype(np.uint8) * 255, sigma_px)
+        for c in LineClass:
+            sel = win == c if c != LineClass.UNKNOWN else win >= 0
+            rows, cols = np.nonzero(centre_ridge(sel)[cr, cc])
+            rows, cols = rows + cr.start, cols + cc.start
+            normal = np.column_stack([nu[rows, cols], -nv[rows, cols]])
+            found[c].append((rows + wr.start, cols + wc.start, normal))
+    out = {}
+    for c, parts in found.items():
+        rows = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
+        cols = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.int64)
+        normal = np.concatenate([p[2] for p in parts]) if parts else np.zeros((0, 2))
+        order = np.lexsort((cols, rows))
+        out[c] = (rows[order], cols[order], normal[order])
+    return out
+
+
+def _table(
+    shape: tuple[int, int], info: MapInfo, rows: np.ndarray, cols: np.ndarray, normal: np.ndarray, band_px: float | None
+) -> NearestTable:
+    """Nearest-centreline table of one class over the cells within `band_px` of its ridge (None: every cell):
+    distances are to the paint's centre ridge, so a point on a marking has its offset from the middle as residual.
+
+    Blocks are grown by more than the band, so a cell's nearest ridge pixel within the band lies in its block
+    and the labelled distance transform there gives the same answer as over the whole raster."""
+    h, w = shape
+    world = np.vstack([np.zeros((1, 2)), info.pixel_to_world(cols, rows)])
+    normal = np.vstack([[1.0, 0.0], normal])
+    directory = np.full((-(-h // TILE), -(-w // TILE)), -1, np.int32)
+    cells: list[np.ndarray] = []
+    first: list[np.ndarray] = []
+    candidates: list[np.ndarray] = []
+    n_slots = n_cand = 0
+    if len(rows):
+        whole = band_px is None
+        side = TILE * -(-max(h, w) // TILE) if whole else BLOCK
+        halo = 0 if whole else int(np.ceil(band_px)) + 2
+        starts = np.searchsorted(rows, np.arange(h + 1))  # ridge pixels of rows [a, b): starts[a]:starts[b]
+        for wr, wc, cr, cc in _blocks(shape, side, halo):
+            idx = np.arange(starts[wr.start], starts[wr.stop])
+            idx = idx[(cols[idx] >= wc.start) & (cols[idx] < wc.stop)]
+            if not len(idx):
+                continue
+            src = np.full((wr.stop - wr.start, wc.stop - wc.start), 255, np.uint8)
+            src[rows[idx] - wr.start, cols[idx] - wc.start] = 0  # row-major, like OpenCV's DIST_LABEL_PIXEL labels
+            _, lab = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
+            label = idx.take(lab[cr, cc] - 1) + 1
+            if not whole:  # Euclidean distance from each cell to its ridge pixel
+                r, c = np.ogrid[wr.start + cr.start : wr.start + cr.stop, wc.start + cc.start : wc.start + cc.stop]
+                label[(r - rows[label - 1]) ** 2 + (c - cols[label - 1]) ** 2 > band_px**2] = 0
+            bh, bw = label.shape
+            th, tw = -(-bh // TILE), -(-bw // TILE)
+            grid = np.zeros((th * TILE, tw * TILE), np.int64)
+            grid[:bh, :bw] = label
+            tiles = grid.reshape(th, TILE, tw, TILE).transpose(0, 2, 1, 3).reshape(th * tw, TILE * TILE)
+            used = np.flatnonzero(tiles.any(axis=1))
+            if not len(used):
+                continue
+            tiles = tiles[used]
+            key = np.arange(len(used))[:, None] * (len(world) + 1) + tiles
+            uniq, inverse = np.unique(key, return_inverse=True)
+            start = np.searchsorted(uniq // (len(world) + 1), np.arange(len(used)))
+            cells.append(
+                (inverse.reshape(tiles.shape) - start[:, None]).astype(np.uint8).reshape(-1)
+            )  # < TILE * TILE = 256 labels a tile
+            first.append(start + n_cand)
+            candidates.append((uniq % (len(world) + 1)).astype(np.int32))
+            t0r, t0c = (wr.start + cr.start) // TILE, (wc.start + cc.start) // TILE
+            directory[t0r + used // tw, t0c + used % tw] = n_slots + np.arange(len(used))
+            n_slots += len(used)
+            n_cand += len(uniq)
+    return NearestTable(
+        world,
+        normal,
+        directory,
+        np.concatenate(cells) if cells else np.zeros(0, np.uint8),
+        np.concatenate(first) if first else np.zeros(0, np.int64),
+        np.concatenate(candidates) if candidates else np.zeros(0, np.int32),
+    )
+
+
 @dataclass
 class LaneMap:
     """Classified, cleaned marking raster of the whole map with per-class nearest tables."""
 
     info: MapInfo
-    mask: np.ndarray  # (H, W) uint8 0/255 kept markings
     classes: np.ndarray  # (H, W) int8: -1 no marking, else LineClass
     stats: MapStats
     tables: dict[LineClass, NearestTable] = field(repr=False)
+    band: float | None = None  # metres: cells farther from every marking of a class hold no nearest (None: all do)
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) uint8 0/255 kept markings."""
+        return (self.classes >= 0).astype(np.uint8) * 255
 
     @classmethod
     def build(
@@ -97,13 +279,17 @@ class LaneMap:
         glare: np.ndarray | None = None,
         line_width_hint: float | None = None,
         clean: bool = True,
+        band: float | None = None,
     ) -> LaneMap:
         """Clean and classify a 0/255 marking mask (the aerial extractor's) and build the tables.
 
         A fragment that touches suppressed glare may be a marking cut short by it: it is kept if its
-        width is a marking's, whatever its length. `clean=False` keeps every blob (the ablation)."""
+        width is a marking's, whatever its length. `clean=False` keeps every blob (the ablation).
+        `band` (metres) bounds the tables to the cells that near a marking: a query farther from every
+        marking of its class is reported outside (memory then grows with the paint, not the map's area)."""
         res = info.resolution
-        labels, area, perim = component_shapes(marking_mask)
+        comps = _Components.of(marking_mask, glare)
+        area, perim, cut = comps.area, comps.perimeter, comps.cut
         width_px = 2.0 * area / perim  # a thin strip of length L, width W: area L W, perimeter ~ 2 L
         length_px = perim / 2.0
         real = np.arange(len(area)) > 0
@@ -114,10 +300,6 @@ class LaneMap:
             order = np.argsort(width_px[cand])
             cum = np.cumsum(area[cand][order])
             w_mark = float(width_px[cand][order][np.searchsorted(cum, cum[-1] / 2)]) if cand.any() else 1.0
-        cut = np.zeros(len(area), bool)
-        if glare is not None and glare.any():
-            near_glare = cv2.dilate(glare, np.ones((5, 5), np.uint8)) > 0
-            cut[np.unique(labels[near_glare & (marking_mask > 0)])] = True
         line_like = real & (width_px >= 0.5 * w_mark) & (width_px <= 2.0 * w_mark) & ((length_px >= 3.0 * w_mark) | cut)
         if not clean:
             line_like = real.copy()
@@ -126,21 +308,19 @@ class LaneMap:
         comp_class = np.full(len(area), -1, np.int8)
         comp_class[line_like] = LineClass.SOLID
         comp_class[dashed] = LineClass.DASHED
-        classes = comp_class[labels]
-        kept = (classes >= 0).astype(np.uint8) * 255
+        classes = np.full(marking_mask.shape, -1, np.int8)
+        for r0, r1, offset, lab in comps.strips:
+            classes[r0:r1][marking_mask[r0:r1] > 0] = comp_class[offset + lab]
         dash_len = period = None
         if dashed.any():
             whole = dashed & ~cut
             dash_len = float(np.median(length_px[whole] - width_px[whole])) * res if whole.any() else None
             ids = np.flatnonzero(dashed)
-            if len(ids) > 1:
-                rr, cc = np.nonzero(np.isin(labels, ids))
-                lab = labels[rr, cc]
-                count = np.bincount(lab, minlength=len(area))[ids]
-                c = np.column_stack([np.bincount(lab, cc, len(area))[ids], np.bincount(lab, rr, len(area))[ids]]) / count[:, None]
-                d = np.sqrt(((c[:, None, :] - c[None, :, :]) ** 2).sum(-1))
-                np.fill_diagonal(d, np.inf)
-                period = float(np.median(d.min(axis=1))) * res
+            if len(ids) > 1:  # median distance from each dash's centroid to the nearest other one
+                c = np.column_stack([comps.sum_col[ids], comps.sum_row[ids]]) / area[ids, None]
+                period = float(np.median(cKDTree(c).query(c, k=2)[0][:, 1])) * res
+        n_marked = sum(len(s[3]) for s in comps.strips)
+        n_kept = int(area[line_like].sum())
         stats = MapStats(
             marking_width=float(w_mark * res),
             dash_length=dash_len,
@@ -148,43 +328,30 @@ class LaneMap:
             n_components=int(real.sum()),
             n_kept=int(line_like.sum()),
             n_dropped=int(real.sum() - line_like.sum()),
-            pixels_kept=int((kept > 0).sum()),
-            pixels_dropped=int((marking_mask > 0).sum() - (kept > 0).sum()),
+            pixels_kept=n_kept,
+            pixels_dropped=n_marked - n_kept,
         )
-        nu, nv = _normals(kept, max(1.0, w_mark))
-        tables = {c: cls._table(classes == c if c != LineClass.UNKNOWN else classes >= 0, info, nu, nv) for c in LineClass}
-        return cls(info, kept, classes, stats, tables)
-
-    @staticmethod
-    def _table(sel: np.ndarray, info: MapInfo, nu: np.ndarray, nv: np.ndarray) -> NearestTable:
-        """Nearest-centreline table of one class: distances are measured to the paint's centre ridge, so a
-        point anywhere on a marking has its offset from the marking's middle as residual (not 0)."""
-        rows, cols = np.nonzero(centre_ridge(sel))  # row-major: OpenCV's label order for DIST_LABEL_PIXEL
-        world = np.vstack([np.zeros((1, 2)), info.pixel_to_world(cols, rows)])
-        normal = np.vstack([[1.0, 0.0], np.column_stack([nu[rows, cols], -nv[rows, cols]])])  # image v points down
-        if len(rows) == 0:
-            return NearestTable(np.zeros(sel.shape, np.int32), world, normal)
-        src = np.full(sel.shape, 255, np.uint8)
-        src[rows, cols] = 0
-        _, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
-        return NearestTable(labels.astype(np.int32), world, normal)
+        band_px = None if band is None else band / res
+        ridges = _ridges(classes, max(1.0, w_mark))
+        tables = {c: _table(classes.shape, info, *ridges[c], band_px) for c in LineClass}
+        return cls(info, classes, stats, tables, band)
 
     def nearest(self, pts: np.ndarray, cls: np.ndarray | LineClass) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(nearest marking world point Nx2, its line normal Nx2, inside-map mask) of Nx2 world points,
-        each matched only within its class (UNKNOWN: against every marking)."""
+        each matched only within its class (UNKNOWN: against every marking); a point beyond `band` of
+        every marking of its class is outside."""
         info = self.info
         u = np.floor((pts[:, 0] - info.origin[0]) / info.resolution).astype(np.int64)
         v = np.floor(info.height - (pts[:, 1] - info.origin[1]) / info.resolution).astype(np.int64)
         inside = (u >= 0) & (u < info.width) & (v >= 0) & (v < info.height)
-        flat = np.where(inside, v * info.width + np.clip(u, 0, info.width - 1), 0)
-        flat = np.clip(flat, 0, info.width * info.height - 1)
+        u, v = np.where(inside, u, 0), np.where(inside, v, 0)
         q = np.zeros((len(pts), 2))
         n = np.zeros((len(pts), 2))
         cls_arr = np.broadcast_to(np.asarray(cls, dtype=np.int8), (len(pts),))
         for c in np.unique(cls_arr):
             sel = cls_arr == c
             t = self.tables[LineClass(int(c))]
-            lab = t.labels.reshape(-1).take(flat[sel])
+            lab = t.labels(v[sel], u[sel])
             inside[sel] &= lab > 0
             q[sel] = t.world[lab]
             n[sel] = t.normal[lab]

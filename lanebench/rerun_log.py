@@ -378,6 +378,7 @@ class RunLogger:
         application_id: str = "lanebench",
         recording_name: str = "",
         jpeg_quality: int = 80,  # camera and BEV images (the aerial image uses at least 85)
+        image_every: int = 1,  # camera image, BEV and lane mask on every N-th frame only (the bulk of the file)
         max_map_points: int = 200_000,  # static map cloud cap (random subset); 0 = no cap
         max_roi_points: int = 5_000,  # per-frame ROI cloud cap, the biggest per-frame item; 0 = no cap
         bev_spec: BevSpec | None = None,  # if given, vehicle/source is drawn on the BEV image
@@ -391,6 +392,9 @@ class RunLogger:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.jpeg_quality = int(jpeg_quality)
+        if image_every < 1:
+            raise ValueError(f"image_every must be >= 1, got {image_every}")
+        self.image_every = int(image_every)
         self.map_extent = tuple(float(v) for v in map_extent)
         x_min, x_max, y_min, y_max = self.map_extent
         if not (x_max > x_min and y_max > y_min):
@@ -519,11 +523,12 @@ class RunLogger:
         rec = self.rec
         self._set_time(f.frame, f.timestamp)
 
-        if f.image_bgr is not None:
+        images = f.frame % self.image_every == 0
+        if images and f.image_bgr is not None:
             rec.log("camera/image", _jpeg(f.image_bgr, self.jpeg_quality))
-        if f.bev_bgr is not None:
+        if images and f.bev_bgr is not None:
             rec.log("bev/image", _jpeg(f.bev_bgr, self.jpeg_quality))
-        if f.lane_mask is not None:
+        if images and f.lane_mask is not None:
             classes = (np.asarray(f.lane_mask) > 0).astype(np.uint8)
             rec.log("bev/mask", rr.SegmentationImage(classes, opacity=0.55, draw_order=-10.0))
 

@@ -368,3 +368,18 @@ def test_rejects_bad_hypothesis_weights(tmp_path: Path) -> None:
         f.hypotheses, f.hypothesis_weights = np.zeros((3, 3)), np.array([1.0, -1.0, 0.0])
         with pytest.raises(ValueError, match="hypothesis_weights"):
             log.log_frame(f)
+
+
+@needs_cli
+def test_image_every_logs_fewer_images(tmp_path: Path) -> None:
+    """image_every=3: camera, BEV and mask images on frames 0 and 3 only; poses and metrics on every frame."""
+    path = tmp_path / "sparse.rrd"
+    rng = np.random.default_rng(1)
+    with RunLogger(path, map_cloud_world=rng.uniform(-2, 2, (100, 2)), map_image_bgr=None, map_extent=EXTENT, image_every=3) as log:
+        for i in range(N_FRAMES):
+            log.log_frame(_frame_log(i, rng))
+    for entity in ("/camera/image", "/bev/image", "/bev/mask"):
+        assert _frames(path, entity) == [0, 3], entity
+    assert _frames(path, "/world/estimate") == list(range(N_FRAMES))
+    with pytest.raises(ValueError, match="image_every"):
+        RunLogger(tmp_path / "bad.rrd", map_cloud_world=np.zeros((1, 2)), map_image_bgr=None, map_extent=EXTENT, image_every=0)

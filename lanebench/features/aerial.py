@@ -80,10 +80,27 @@ def glare_mask(background: np.ndarray, resolution: float, cfg: AerialSettings) -
     return bright
 
 
-def extract_aerial(map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, valid: np.ndarray | None = None) -> AerialFeatures:
-    """Marking cloud of an aerial orthomosaic; pixels outside `valid` (GeoTIFF nodata / alpha) are unknown."""
-    cfg.validate()
-    res = info.resolution
+def _reach(cfg: AerialSettings, resolution: float) -> int:
+    """Pixels from which a map pixel can influence another pixel's result: the sum of every stage's radius
+    (valid-area erosion, background opening, glare clusters and growth, wide strokes, small clusters)."""
+    line = cfg.segmentation.max_line_width / resolution
+    return (
+        2 * round(2 * line)
+        + 2 * (max(3, round(2 * line) | 1) // 2)
+        + int(cfg.glare_min_area / resolution**2)
+        + round(cfg.glare_dilate / resolution)
+        + 2 * int(np.ceil(line))
+        + int(cfg.segmentation.min_cluster_area / resolution**2)
+        + round(cfg.unknown_margin / resolution)
+        + 4
+    )
+
+
+def _extract_window(
+    map_bgr: np.ndarray, valid: np.ndarray | None, resolution: float, cfg: AerialSettings
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(marking mask, glare, unknown) uint8 rasters of one window of the map."""
+    res = resolution
     inside = np.ones(map_bgr.shape[:2], bool) if valid is None else valid
     if valid is not None:  # the map's edge is no marking: keep markings one background disc away from it
         k = 2 * round(2 * cfg.segmentation.max_line_width / res) + 1
@@ -95,8 +112,29 @@ def extract_aerial(map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, vali
     mask[glare > 0] = 0
     mask = remove_wide_strokes(mask, cfg.segmentation.max_line_width / res)
     mask = remove_small_clusters(mask, int(cfg.segmentation.min_cluster_area / res**2))
-    rows, cols = np.nonzero(mask)
-    pts = voxel_downsample(info.pixel_to_world(cols, rows), cfg.voxel)
     m = round(cfg.unknown_margin / res)
     unknown = cv2.dilate(glare, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))) if m > 0 else glare
-    return AerialFeatures(mask, glare, pts, UnknownRegions(unknown > 0, info))
+    return mask, glare, unknown
+
+
+def extract_aerial(
+    map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, valid: np.ndarray | None = None, strip_rows: int = 2048
+) -> AerialFeatures:
+    """Marking cloud of an aerial orthomosaic; pixels outside `valid` (GeoTIFF nodata / alpha) are unknown.
+
+    The map is processed in strips of `strip_rows` rows grown by every stage's reach (`_reach`), so the
+    temporaries scale with a strip, not the map, and the result is the same as over the whole image."""
+    cfg.validate()
+    h, w = map_bgr.shape[:2]
+    halo = _reach(cfg, info.resolution)
+    mask, glare, unknown = (np.zeros((h, w), np.uint8) for _ in range(3))
+    pts = []
+    for r in range(0, h, strip_rows):
+        r0, r1, e = max(r - halo, 0), min(r + strip_rows + halo, h), min(r + strip_rows, h)
+        win = _extract_window(map_bgr[r0:r1], None if valid is None else valid[r0:r1], info.resolution, cfg)
+        for out, part in zip((mask, glare, unknown), win, strict=True):
+            out[r:e] = part[r - r0 : e - r0]
+        rows, cols = np.nonzero(mask[r:e])
+        pts.append(info.pixel_to_world(cols, rows + r))
+    points = voxel_downsample(np.concatenate(pts), cfg.voxel)
+    return AerialFeatures(mask, glare, points, UnknownRegions(unknown > 0, info))
