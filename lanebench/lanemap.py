@@ -56,20 +56,16 @@ class NearestTable:
 
     world: np.ndarray  # (M + 1, 2) float64 world position of each label (row 0: no marking)
     normal: np.ndarray  # (M + 1, 2) float64 unit line normal at each label
-    directory: np.ndarray  # (ceil(H / TILE), ceil(W / TILE)) int32 tile slot, -1 = no cell of the tile is in the band
+    directory: np.ndarray  # (ceil(H / TILE), ceil(W / TILE)) int32 tile slot, 0 = the empty tile (no cell in the band)
     cells: np.ndarray  # (S * TILE * TILE,) uint8 rank of each cell's label among its tile's candidates
     first: np.ndarray  # (S,) int64 where each tile's candidates start in `candidates`
     candidates: np.ndarray  # int32 labels (0 = none within the band) per tile, tile after tile
 
     def labels(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Label (0 = no marking within the band) of the map cells at integer rows v, columns u."""
-        slot = self.directory[v >> TILE_BITS, u >> TILE_BITS]
-        ok = slot >= 0
-        if not ok.any():
-            return np.zeros(len(v), np.int64)
-        s = np.where(ok, slot, 0).astype(np.int64)
-        rank = self.cells.take((s << (2 * TILE_BITS)) + ((v & (TILE - 1)) << TILE_BITS) + (u & (TILE - 1)))
-        return np.where(ok, self.candidates.take(self.first.take(s) + rank), 0)
+        slot = self.directory.take((v >> TILE_BITS) * self.directory.shape[1] + (u >> TILE_BITS)).astype(np.int64)
+        rank = self.cells.take((slot << (2 * TILE_BITS)) + ((v & (TILE - 1)) << TILE_BITS) + (u & (TILE - 1)))
+        return self.candidates.take(self.first.take(slot) + rank)
 
 
 def _split_short_long(lengths: np.ndarray) -> float | None:
@@ -203,11 +199,11 @@ def _table(
     h, w = shape
     world = np.vstack([np.zeros((1, 2)), info.pixel_to_world(cols, rows)])
     normal = np.vstack([[1.0, 0.0], normal])
-    directory = np.full((-(-h // TILE), -(-w // TILE)), -1, np.int32)
-    cells: list[np.ndarray] = []
-    first: list[np.ndarray] = []
-    candidates: list[np.ndarray] = []
-    n_slots = n_cand = 0
+    directory = np.zeros((-(-h // TILE), -(-w // TILE)), np.int32)
+    cells = [np.zeros(TILE * TILE, np.uint8)]  # slot 0: the empty tile, its one candidate is label 0
+    first = [np.zeros(1, np.int64)]
+    candidates = [np.zeros(1, np.int32)]
+    n_slots = n_cand = 1
     if len(rows):
         whole = band_px is None
         side = TILE * -(-max(h, w) // TILE) if whole else BLOCK
@@ -246,14 +242,7 @@ def _table(
             directory[t0r + used // tw, t0c + used % tw] = n_slots + np.arange(len(used))
             n_slots += len(used)
             n_cand += len(uniq)
-    return NearestTable(
-        world,
-        normal,
-        directory,
-        np.concatenate(cells) if cells else np.zeros(0, np.uint8),
-        np.concatenate(first) if first else np.zeros(0, np.int64),
-        np.concatenate(candidates) if candidates else np.zeros(0, np.int32),
-    )
+    return NearestTable(world, normal, directory, np.concatenate(cells), np.concatenate(first), np.concatenate(candidates))
 
 
 @dataclass

@@ -39,7 +39,6 @@ class Pipeline:
 
     cfg: DictConfig
     recording: Recording
-    map_bgr: np.ndarray
     extractor: OnboardExtractor
     aerial: AerialFeatures
     settings: LocalizerSettings  # the paper localizer's (the configured one, or its defaults)
@@ -67,10 +66,19 @@ class Pipeline:
         return self.recording.groundtruth.pose(frame)  # type: ignore[union-attr]
 
     @cached_property
+    def map_bgr(self) -> np.ndarray:
+        """The aerial image (read again on first use: set-up does not keep a large map's pixels around)."""
+        return self.recording.map_layers()[0]
+
+    @cached_property
     def lanemap(self) -> LaneMap:
-        """The whole map's cleaned, classified markings and nearest tables (built on first use)."""
+        """The whole map's cleaned, classified markings and nearest tables (built on first use).
+
+        The tables reach half a lane width from the markings (no point between two lines is farther from
+        both; the field's gate is a quarter lane width), so their memory follows the paint, not the map."""
         clean = self.cfg.localizer.get("clean_map", True) is not False
-        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, clean=clean)
+        band = None if self.lane_width is None else 0.5 * self.lane_width
+        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, clean=clean, band=band)
 
     def make_localizer(self) -> Localizer:
         """The localizer the config names (`localizer.name`)."""
@@ -176,4 +184,4 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     settings = to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=SHARED_KEYS) if paper else LocalizerSettings()
     criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")
     criteria.validate()
-    return Pipeline(cfg, rec, map_bgr, extractor, aerial, replace(settings, seed=int(cfg.seed)), criteria)
+    return Pipeline(cfg, rec, extractor, aerial, replace(settings, seed=int(cfg.seed)), criteria)

@@ -176,6 +176,19 @@ def read_image(path: Path) -> np.ndarray:
     return img
 
 
+def image_size(path: Path) -> tuple[int, int]:
+    """(height, width) of an image file: a PNG's from its header (checked, not decoded: a large map is
+    decoded once, when it is used), any other by decoding it."""
+    if not path.is_file():
+        raise RecordingError(path, "image file is missing")
+    data = path.read_bytes()
+    if data[:8] != b"\x89PNG\r\n\x1a\n" or data[12:16] != b"IHDR":
+        return read_image(path).shape[:2]
+    _check_image_bytes(path, data)
+    width, height = struct.unpack(">II", data[16:24])
+    return int(height), int(width)
+
+
 def _check_image_bytes(path: Path, data: bytes) -> None:
     """Refuse what a decoder would accept with only a warning (truncated JPEG) or choke on (absurd PNG header)."""
     if data[:2] == b"\xff\xd8" and data.rfind(b"\xff\xd9") < data.rfind(b"\xff\xda"):
@@ -259,8 +272,8 @@ def load_map_info(path: Path) -> MapInfo:
     image = path.parent / data["image"]
     if not image.is_file():
         raise RecordingError(image, "map image is missing")
-    header = read_image(image)
-    return MapInfo(image, res, (float(origin[0]), float(origin[1])), int(header.shape[0]), int(header.shape[1]), path)
+    height, width = image_size(image)
+    return MapInfo(image, res, (float(origin[0]), float(origin[1])), height, width, path)
 
 
 def load_camera(path: Path, mount: dict[str, float] | None = None) -> Camera:

@@ -19,6 +19,7 @@ from lanebench.errors import require
 from lanebench.features.aerial import UnknownRegions
 from lanebench.geometry import compose, transform_points
 from lanebench.localizers.base import FIT_COLUMNS, Estimate, FrameInput, ViewData
+from lanebench.point_grid import PointGrid
 from lanebench.registration import Registration, RegistrationResult
 
 
@@ -113,6 +114,7 @@ class PaperLocalizer:
         if self.offsets is None:
             self.offsets = initial_offsets(s.n_initial, s.spread_xy, np.radians(s.spread_yaw_deg), s.pattern, s.seed)
         self.offsets = np.asarray(self.offsets, dtype=np.float64).reshape(-1, 3)
+        self._grid = PointGrid(self.map_cloud, max(s.roi_length, s.roi_width))  # the crop looks at a few cells only
         self.start(np.zeros(3))
 
     def start(self, pose: np.ndarray) -> None:
@@ -154,11 +156,13 @@ class PaperLocalizer:
         s = self.settings
         centre = compose(predicted, np.array([s.roi_forward_offset, 0.0, 0.0]))
         c, sn = np.cos(centre[2]), np.sin(centre[2])
-        local = (self.map_cloud - centre[:2]) @ np.array([[c, -sn], [sn, c]])  # world -> ROI axes
-        inside = (np.abs(local[:, 0]) <= s.roi_length / 2) & (np.abs(local[:, 1]) <= s.roi_width / 2)
         hl, hw = s.roi_length / 2, s.roi_width / 2
+        reach = np.hypot(hl, hw)  # the rectangle lies in this square around its centre
+        near = self.map_cloud[self._grid.in_box(centre[:2] - reach, centre[:2] + reach)]
+        local = (near - centre[:2]) @ np.array([[c, -sn], [sn, c]])  # world -> ROI axes
+        inside = (np.abs(local[:, 0]) <= hl) & (np.abs(local[:, 1]) <= hw)
         corners = transform_points(centre, np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]]))
-        return self.map_cloud[inside], corners
+        return near[inside], corners
 
     def predict(self, previous: np.ndarray, odometry_step: np.ndarray | None) -> np.ndarray:
         """Next frame's prediction: the previous result, plus the odometry step if enabled."""
