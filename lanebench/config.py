@@ -53,6 +53,7 @@ def config_fingerprint(cfg: DictConfig) -> str:
     dataset = data.get("dataset", {})
     if dataset.get("kind") == "folder" and dataset.get("path"):  # a synthetic recording is determined by its config
         dataset["files"] = recording_fingerprint(Path(str(dataset["path"])).expanduser())
+        dataset.pop("cache_dir", None)  # where map features are cached changes no result
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

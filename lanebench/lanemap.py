@@ -52,14 +52,15 @@ class MapStats:
 @dataclass
 class NearestTable:
     """Nearest centre-ridge pixel of one class for every map cell within `band` of one, stored in square
-    tiles that exist only where such cells are (memory follows the paint, not the map's area)."""
+    tiles that exist only where such cells are (memory follows the paint, not the map's area). A cell holds
+    the rank of its label among the labels its block uses (few: a block sees only nearby paint)."""
 
     world: np.ndarray  # (M + 1, 2) float64 world position of each label (row 0: no marking)
     normal: np.ndarray  # (M + 1, 2) float64 unit line normal at each label
     directory: np.ndarray  # (ceil(H / TILE), ceil(W / TILE)) int32 tile slot, 0 = the empty tile (no cell in the band)
-    cells: np.ndarray  # (S * TILE * TILE,) uint8 rank of each cell's label among its tile's candidates
-    first: np.ndarray  # (S,) int64 where each tile's candidates start in `candidates`
-    candidates: np.ndarray  # int32 labels (0 = none within the band) per tile, tile after tile
+    cells: np.ndarray  # (S * TILE * TILE,) rank of each cell's label among its block's candidates (uint16 unless more)
+    first: np.ndarray  # (S,) int64 where each tile's candidates (those of its block) start in `candidates`
+    candidates: np.ndarray  # int32 labels (0 = none within the band) per block, block after block
 
     def labels(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Label (0 = no marking within the band) of the map cells at integer rows v, columns u."""
@@ -167,7 +168,7 @@ def _ridges(classes: np.ndarray, sigma_px: float) -> dict[LineClass, tuple[np.nd
     order, computed block by block with a halo wider than the normals' smoothing (same values as whole)."""
     halo = 2 * (int(np.ceil(4 * sigma_px)) + 1) + 4  # two Gaussian blurs of radius 4 sigma and a 3x3 Sobel
     found: dict[LineClass, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {c: [] for c in LineClass}
-    for wr, wc, cr, cc in _blocks(classes.shape, BLOCK, halo):
+    for wr, wc, cr, cc in _blocks(classes.shape, 2 * BLOCK, halo):
         win = classes[wr, wc]
         if not (win[cr, cc] >= 0).any():
             continue
@@ -200,7 +201,7 @@ def _table(
     world = np.vstack([np.zeros((1, 2)), info.pixel_to_world(cols, rows)])
     normal = np.vstack([[1.0, 0.0], normal])
     directory = np.zeros((-(-h // TILE), -(-w // TILE)), np.int32)
-    cells = [np.zeros(TILE * TILE, np.uint8)]  # slot 0: the empty tile, its one candidate is label 0
+    cells = [np.zeros(TILE * TILE, np.uint8)]  # slot 0: the empty tile, its one candidate is label 0 (blocks: uint16)
     first = [np.zeros(1, np.int64)]
     candidates = [np.zeros(1, np.int32)]
     n_slots = n_cand = 1
@@ -217,31 +218,31 @@ def _table(
             src = np.full((wr.stop - wr.start, wc.stop - wc.start), 255, np.uint8)
             src[rows[idx] - wr.start, cols[idx] - wc.start] = 0  # row-major, like OpenCV's DIST_LABEL_PIXEL labels
             _, lab = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
-            label = idx.take(lab[cr, cc] - 1) + 1
+            lab = lab[cr, cc]  # 1-based into idx
             if not whole:  # Euclidean distance from each cell to its ridge pixel
                 r, c = np.ogrid[wr.start + cr.start : wr.start + cr.stop, wc.start + cc.start : wc.start + cc.stop]
-                label[(r - rows[label - 1]) ** 2 + (c - cols[label - 1]) ** 2 > band_px**2] = 0
-            bh, bw = label.shape
+                near = idx.take(lab - 1)
+                lab[(r - rows.take(near)) ** 2 + (c - cols.take(near)) ** 2 > band_px**2] = 0
+            used = np.zeros(len(idx) + 1, bool)
+            used[lab] = True
+            used[0] = True  # rank 0 of every tile of the block: no marking within the band
+            present = np.flatnonzero(used)
+            rank = (np.cumsum(used) - 1).astype(np.min_scalar_type(len(present) - 1))
+            bh, bw = lab.shape
             th, tw = -(-bh // TILE), -(-bw // TILE)
-            grid = np.zeros((th * TILE, tw * TILE), np.int64)
-            grid[:bh, :bw] = label
+            grid = np.zeros((th * TILE, tw * TILE), rank.dtype)
+            grid[:bh, :bw] = rank.take(lab)
             tiles = grid.reshape(th, TILE, tw, TILE).transpose(0, 2, 1, 3).reshape(th * tw, TILE * TILE)
-            used = np.flatnonzero(tiles.any(axis=1))
-            if not len(used):
+            kept = np.flatnonzero(tiles.any(axis=1))
+            if not len(kept):
                 continue
-            tiles = tiles[used]
-            key = np.arange(len(used))[:, None] * (len(world) + 1) + tiles
-            uniq, inverse = np.unique(key, return_inverse=True)
-            start = np.searchsorted(uniq // (len(world) + 1), np.arange(len(used)))
-            cells.append(
-                (inverse.reshape(tiles.shape) - start[:, None]).astype(np.uint8).reshape(-1)
-            )  # < TILE * TILE = 256 labels a tile
-            first.append(start + n_cand)
-            candidates.append((uniq % (len(world) + 1)).astype(np.int32))
+            cells.append(tiles[kept].reshape(-1))
+            first.append(np.full(len(kept), n_cand, np.int64))
+            candidates.append(np.where(present > 0, idx.take(np.maximum(present - 1, 0)) + 1, 0).astype(np.int32))
             t0r, t0c = (wr.start + cr.start) // TILE, (wc.start + cc.start) // TILE
-            directory[t0r + used // tw, t0c + used % tw] = n_slots + np.arange(len(used))
-            n_slots += len(used)
-            n_cand += len(uniq)
+            directory[t0r + kept // tw, t0c + kept % tw] = n_slots + np.arange(len(kept))
+            n_slots += len(kept)
+            n_cand += len(present)
     return NearestTable(world, normal, directory, np.concatenate(cells), np.concatenate(first), np.concatenate(candidates))
 
 

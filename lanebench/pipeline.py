@@ -28,6 +28,7 @@ from lanebench.localizers import (
     RobustLocalizer,
     RobustSettings,
 )
+from lanebench.map_cache import cache_directory, cached, map_key
 from lanebench.metrics import SuccessCriteria
 from lanebench.recording import MapInfo, Recording
 from lanebench.registration import make_backend
@@ -78,7 +79,10 @@ class Pipeline:
         both; the field's gate is a quarter lane width), so their memory follows the paint, not the map."""
         clean = self.cfg.localizer.get("clean_map", True) is not False
         band = None if self.lane_width is None else 0.5 * self.lane_width
-        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, clean=clean, band=band)
+        info = self.recording.map_info
+        key = map_key(info, to_dataclass(AerialSettings, self.cfg.extractor.aerial, "extractor.aerial"), "lanemap", clean, band)
+        build = lambda: LaneMap.build(self.aerial.mask, info, self.aerial.glare, clean=clean, band=band)  # noqa: E731
+        return cached(cache_directory(self.cfg.dataset.get("cache_dir")), key, build)
 
     def make_localizer(self) -> Localizer:
         """The localizer the config names (`localizer.name`)."""
@@ -173,11 +177,16 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     require(isinstance(scale, int | float) and scale > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {scale!r}")
     extractor.settings = replace(onboard, scale=float(scale))
 
-    map_bgr, map_valid = rec.map_layers()
     aerial_settings = to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial")
-    aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings, map_valid)
-    if len(aerial.points) == 0:
-        raise no_markings_error(map_bgr, rec.map_info, aerial_settings)
+
+    def extract() -> AerialFeatures:
+        map_bgr, map_valid = rec.map_layers()
+        aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings, map_valid)
+        if len(aerial.points) == 0:
+            raise no_markings_error(map_bgr, rec.map_info, aerial_settings)
+        return aerial
+
+    aerial = cached(cache_directory(cfg.dataset.get("cache_dir")), map_key(rec.map_info, aerial_settings), extract)
     name = str(cfg.localizer.get("name", "paper"))
     require(name in LOCALIZERS, "localizer.name", f"unknown localizer {name!r} (available: {', '.join(LOCALIZERS)})")
     paper = name == "paper"

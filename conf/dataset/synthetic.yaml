@@ -1,7 +1,7 @@
 # The built-in synthetic world: generated on first use, cached by its config (LANEBENCH_CACHE).
 # Every field of lanebench.world.generate.SyntheticConfig can be overridden: dataset.world.track=kidney
 kind: synthetic
-cache_dir: ${oc.env:LANEBENCH_CACHE,'~/.cache/lanebench'}  # generated recordings live here
+cache_dir: ${oc.env:LANEBENCH_CACHE,'~/.cache/lanebench'}  # generated recordings live here, map features under maps/
 max_frames: null  # process only the first N frames (null = all)
 strict: false     # false: an unreadable frame is flagged "unreadable" and the run goes on | true: it stops the run
 world:

@@ -118,23 +118,26 @@ def _extract_window(
 
 
 def extract_aerial(
-    map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, valid: np.ndarray | None = None, strip_rows: int = 2048
+    map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, valid: np.ndarray | None = None, block: int = 2048
 ) -> AerialFeatures:
     """Marking cloud of an aerial orthomosaic; pixels outside `valid` (GeoTIFF nodata / alpha) are unknown.
 
-    The map is processed in strips of `strip_rows` rows grown by every stage's reach (`_reach`), so the
-    temporaries scale with a strip, not the map, and the result is the same as over the whole image."""
+    The map is processed in `block` x `block` windows grown by every stage's reach (`_reach`), so the
+    temporaries scale with a block, not the map, and the result is the same as over the whole image."""
     cfg.validate()
     h, w = map_bgr.shape[:2]
     halo = _reach(cfg, info.resolution)
     mask, glare, unknown = (np.zeros((h, w), np.uint8) for _ in range(3))
+    for r in range(0, h, block):
+        for c in range(0, w, block):
+            r0, r1, c0, c1 = max(r - halo, 0), min(r + block + halo, h), max(c - halo, 0), min(c + block + halo, w)
+            core = np.s_[r - r0 : min(r + block, h) - r0, c - c0 : min(c + block, w) - c0]
+            win = _extract_window(map_bgr[r0:r1, c0:c1], None if valid is None else valid[r0:r1, c0:c1], info.resolution, cfg)
+            for out, part in zip((mask, glare, unknown), win, strict=True):
+                out[r : r + block, c : c + block] = part[core]
     pts = []
-    for r in range(0, h, strip_rows):
-        r0, r1, e = max(r - halo, 0), min(r + strip_rows + halo, h), min(r + strip_rows, h)
-        win = _extract_window(map_bgr[r0:r1], None if valid is None else valid[r0:r1], info.resolution, cfg)
-        for out, part in zip((mask, glare, unknown), win, strict=True):
-            out[r:e] = part[r - r0 : e - r0]
-        rows, cols = np.nonzero(mask[r:e])
+    for r in range(0, h, block):  # row-major, as np.nonzero of the whole mask
+        rows, cols = np.nonzero(mask[r : r + block])
         pts.append(info.pixel_to_world(cols, rows + r))
     points = voxel_downsample(np.concatenate(pts), cfg.voxel)
     return AerialFeatures(mask, glare, points, UnknownRegions(unknown > 0, info))

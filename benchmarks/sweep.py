@@ -1,0 +1,87 @@
+"""Wall time of one sweep on 1 and on 2 joblib workers (the ratio is what a second core buys).
+
+    python benchmarks/sweep.py --out results/sweep_scaling.md          # +sweep=roi, 150 frames per job, median of 3
+    python benchmarks/sweep.py --frames 40 --repeats 1                 # quick look
+
+Each sweep is `python -m lanebench +sweep=roi hydra/launcher=joblib hydra.launcher.n_jobs=N` in a fresh
+sweep folder (resume=false, rerun off), timed from the command's start to its exit: worker start-up, the
+recording and map set-up of every job, the jobs and the aggregation all count. The recording is generated
+before the first timing (the cache is warm, as for any sweep after the first run). The machine's load
+average is recorded beside each time: other processes on the 2 cores make the 2-worker time worse.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def sweep_seconds(workers: int, frames: int, sweep: str) -> tuple[float, float]:
+    """(wall seconds, 1-minute load average just before) of one sweep on `workers` joblib workers."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [
+            sys.executable,
+            "-m",
+            "lanebench",
+            f"+sweep={sweep}",
+            "hydra/launcher=joblib",
+            f"hydra.launcher.n_jobs={workers}",
+            f"hydra.sweep.dir={tmp}/sweep",
+            f"dataset.max_frames={frames}",
+            "logging.rerun=false",
+            "logging.progress=false",
+            "resume=false",
+        ]
+        load = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        done = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        wall = time.perf_counter() - t0
+        if done.returncode != 0:
+            raise SystemExit(f"sweep failed ({' '.join(cmd)}):\n{done.stderr[-3000:]}")
+        return wall, load
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sweep", default="roi")
+    parser.add_argument("--frames", type=int, default=150)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
+    args = parser.parse_args()
+    sweep_seconds(1, 1, args.sweep)  # warm the recording cache (generation is not part of the sweep's time)
+    rows = []
+    for rep in range(args.repeats):
+        for workers in (1, 2):  # interleaved, so that a change in the machine's load hits both
+            wall, load = sweep_seconds(workers, args.frames, args.sweep)
+            rows.append({"repeat": rep, "workers": workers, "wall s": wall, "load before": load})
+            print(rows[-1], flush=True)
+    runs = pd.DataFrame(rows)
+    med = runs.groupby("workers").agg({"wall s": "median", "load before": "median"}).reset_index()
+    med["vs 1 worker"] = med["wall s"] / float(med.loc[med.workers == 1, "wall s"].iloc[0])
+    med = med.rename(columns={"wall s": "median wall s", "load before": "median load (1 min)"})
+    text = med.to_markdown(index=False, floatfmt=".2f")
+    each = runs.to_markdown(index=False, floatfmt=".2f")
+    header = (
+        f"Regenerate: `python benchmarks/sweep.py --sweep {args.sweep} --frames {args.frames} --repeats {args.repeats}"
+        + (f" --out {args.out}`" if args.out else "`")
+        + f"\n\n`+sweep={args.sweep}` with `dataset.max_frames={args.frames}`, rerun off, joblib launcher, median of"
+        f" {args.repeats} sweeps per worker count on {os.cpu_count()} cores shared with other jobs (load average"
+        " before each sweep beside it). Target: 2 workers <= 0.6x the 1-worker time.\n\n"
+    )
+    print(text)
+    if args.out:
+        args.out.write_text(header + text + "\n\nEvery sweep:\n\n" + each + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,135 @@
+"""Large maps: block-wise aerial extraction and LaneMap tables give the whole-raster answers, the tables'
+memory follows the paint (not the map's area), the paper's ROI crop is exact, and the map cache is reused."""
+
+from __future__ import annotations
+
+import tracemalloc
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import lanebench.lanemap as lanemap_module
+from lanebench.config import compose
+from lanebench.features.aerial import AerialSettings, extract_aerial
+from lanebench.lanemap import TILE, LaneMap, LineClass, centre_ridge
+from lanebench.pipeline import build_pipeline
+from lanebench.point_grid import PointGrid
+from lanebench.recording import MapInfo, load_recording
+
+RES = 0.005
+LANE = 0.3
+
+
+def road_mask(height: int, width: int, rows: tuple[int, ...], dash_px: int = 30) -> np.ndarray:
+    """Straight lines 5 px wide across a `height` x `width` map: solid on the first and last row, dashed between."""
+    mask = np.zeros((height, width), np.uint8)
+    for k, r in enumerate(rows):
+        if k in (0, len(rows) - 1):
+            mask[r - 2 : r + 3, 20 : width - 20] = 255
+        else:
+            for c in range(20, width - 20 - dash_px, 2 * dash_px):
+                mask[r - 2 : r + 3, c : c + dash_px] = 255
+    return mask
+
+
+def table_bytes(lm: LaneMap) -> int:
+    return sum(t.cells.nbytes + t.candidates.nbytes + t.first.nbytes + t.directory.nbytes for t in lm.tables.values())
+
+
+def test_small_blocks_and_band_give_the_whole_raster_answers(handmade_recording: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    rec = load_recording(handmade_recording)
+    aerial = extract_aerial(rec.map_image(), rec.map_info, AerialSettings())
+    whole = LaneMap.build(aerial.mask, rec.map_info, aerial.glare)
+    monkeypatch.setattr(lanemap_module, "STRIP_ROWS", 50)  # many component strips, ridge and table blocks
+    monkeypatch.setattr(lanemap_module, "BLOCK", 4 * TILE)
+    assert len(lanemap_module._strips(aerial.mask, 50)) > 2
+    band = LANE / 2
+    tiled = LaneMap.build(aerial.mask, rec.map_info, aerial.glare, band=band)
+    assert tiled.stats == whole.stats
+    assert np.array_equal(tiled.classes, whole.classes)
+    rng = np.random.default_rng(0)
+    x0, x1, y0, y1 = rec.map_info.extent
+    pts = np.column_stack([rng.uniform(x0 - 0.05, x1 + 0.05, 50_000), rng.uniform(y0 - 0.05, y1 + 0.05, 50_000)])
+    cls = rng.integers(0, 3, len(pts)).astype(np.int8)
+    q0, n0, in0 = whole.nearest(pts, cls)
+    q1, n1, in1 = tiled.nearest(pts, cls)
+    d = np.hypot(*(pts - q0).T)
+    near = in0 & (d <= band - RES)  # within the band, wherever the point sits in its cell
+    assert near.sum() > len(pts) // 10
+    assert np.array_equal(q1[near], q0[near]) and np.array_equal(n1[near], n0[near]) and in1[near].all()
+    assert not in1[in0 & (d > band + RES)].any()  # beyond the band: no marking (the field gate is a quarter lane)
+    assert not in1[~in0].any()
+
+
+def test_tables_hold_only_the_tiles_near_paint() -> None:
+    """A 3000 x 3000 px map with three lines: tables cover the tiles within the band of them, far below the
+    dense int32 tables (3 classes x 4 bytes a pixel), and the build's peak stays a few bytes per map pixel."""
+    h = w = 3000
+    rows = (1400, 1460, 1520)
+    mask = road_mask(h, w, rows)
+    info = MapInfo(Path("big.png"), RES, (0.0, 0.0), h, w)
+    band = LANE / 2
+    tracemalloc.start()
+    lm = LaneMap.build(mask, info, band=band)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    ridge = centre_ridge(lm.classes >= 0)
+    dist = cv2.distanceTransform(np.where(ridge, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
+    near = dist <= band / RES + 1
+    tiles = near[: h // TILE * TILE, : w // TILE * TILE].reshape(h // TILE, TILE, w // TILE, TILE).any(axis=(1, 3))
+    for c in LineClass:  # each class's tiles are within the band of all paint, plus the empty tile
+        assert len(lm.tables[c].cells) <= (tiles.sum() + 1) * TILE * TILE * 2
+    assert table_bytes(lm) < 0.1 * 3 * 4 * h * w
+    assert peak < 8 * h * w  # classes (1 byte), the input's strips and the tables: no full-size int32 or float raster
+
+
+def test_aerial_blocks_match_the_whole_image(handmade_recording: Path) -> None:
+    rec = load_recording(handmade_recording)
+    image, settings = rec.map_image(), AerialSettings()
+    whole = extract_aerial(image, rec.map_info, settings, block=max(image.shape))
+    valid = np.ones(image.shape[:2], bool)
+    valid[:, :40] = False
+    for kind, v in (("all valid", None), ("nodata strip", valid)):
+        ref = whole if v is None else extract_aerial(image, rec.map_info, settings, v, block=max(image.shape))
+        blocks = extract_aerial(image, rec.map_info, settings, v, block=128)
+        assert np.array_equal(blocks.mask, ref.mask), kind
+        assert np.array_equal(blocks.glare, ref.glare), kind
+        assert np.array_equal(blocks.unknown.mask, ref.unknown.mask), kind
+        assert np.array_equal(blocks.points, ref.points), kind
+
+
+def test_point_grid_box_is_the_brute_force_box() -> None:
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-20, 30, (20_000, 2))
+    grid = PointGrid(pts, 4.0)
+    for _ in range(50):
+        lo = rng.uniform(-25, 30, 2)
+        hi = lo + rng.uniform(0, 6, 2)
+        idx = grid.in_box(lo, hi)
+        inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+        assert np.all(np.diff(idx) > 0)
+        assert np.array_equal(np.flatnonzero(inside), idx[np.all((pts[idx] >= lo) & (pts[idx] <= hi), axis=1)])
+
+
+def test_map_cache_hit_reuses_features(handmade_recording: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import lanebench.pipeline as pipeline_module
+
+    overrides = ["dataset=folder", f"dataset.path={handmade_recording}", f"dataset.cache_dir={tmp_path}", "localizer=robust"]
+    cfg = compose(overrides)
+    first = build_pipeline(cfg)
+    lm = first.lanemap
+    assert len(list((tmp_path / "maps").glob("*.pkl"))) == 2  # aerial features and the LaneMap
+
+    def fail(*args: object, **kwargs: object) -> None:
+        raise AssertionError("rebuilt instead of read from the cache")
+
+    monkeypatch.setattr(pipeline_module, "extract_aerial", fail)
+    monkeypatch.setattr(LaneMap, "build", fail)
+    again = build_pipeline(cfg)
+    assert np.array_equal(again.aerial.points, first.aerial.points)
+    assert np.array_equal(again.lanemap.classes, lm.classes) and again.lanemap.stats == lm.stats
+    other = compose([*overrides, "extractor.aerial.glare_level=230"])
+    with pytest.raises(AssertionError, match="rebuilt"):  # other settings, other key
+        build_pipeline(other)
