@@ -7,7 +7,8 @@ A map of N x N pixels repeats the default recording's map.png (a tiled track), i
 original place, so the default recording's frames localize on it unchanged. The folders are written once to
 $LANEBENCH_CACHE/map_scale/ (frames linked, not copied). Every (size, localizer) is measured in a fresh
 subprocess: set-up = loading the recording and building every map-wide structure the localizer uses (aerial
-extraction, LaneMap for the robust tracker), peak memory = the subprocess's maximum resident set, then the
+extraction, LaneMap for the robust tracker) with an empty map cache, then again in a new subprocess that finds
+them in the cache; peak memory = the first subprocess's maximum resident set, then the
 median ms per frame (extraction + localizer update, frames decoded before timing) over the first frames.
 """
 
@@ -19,6 +20,7 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -66,18 +68,25 @@ def tiled_recording(source: Path, side: int, cache: Path) -> Path:
     return root
 
 
-def measure(root: Path, localizer: str, frames: int) -> dict[str, float]:
-    """Set-up seconds, per-frame ms and peak MB of one localizer on one recording (run in a child process)."""
+def cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def measure(root: Path, localizer: str, frames: int, cache: Path) -> dict[str, float]:
+    """Set-up seconds (wall and CPU), per-frame ms and peak MB of one localizer on one recording, with the map
+    cache in `cache` (run in a child process)."""
     from lanebench.app import _odometry_step, initial_pose
     from lanebench.config import compose
     from lanebench.localizers import FrameInput
     from lanebench.pipeline import build_pipeline
 
-    t0 = time.perf_counter()
-    cfg = compose(["dataset=folder", f"dataset.path={root}", f"localizer={localizer}", "logging.rerun=false"])
+    t0, c0 = time.perf_counter(), cpu_seconds()
+    overrides = ["dataset=folder", f"dataset.path={root}", f"dataset.cache_dir={cache}", f"localizer={localizer}"]
+    cfg = compose([*overrides, "logging.rerun=false"])
     pipe = build_pipeline(cfg)
     loc = pipe.make_localizer()  # the robust tracker builds the LaneMap here
-    setup = time.perf_counter() - t0
+    setup, setup_cpu = time.perf_counter() - t0, cpu_seconds() - c0
     rec = pipe.recording
     images = [rec.image(i) for i in range(min(frames, len(rec)))]
     loc.start(initial_pose(rec, cfg.localizer))
@@ -90,10 +99,20 @@ def measure(root: Path, localizer: str, frames: int) -> dict[str, float]:
         errors.append(float(np.hypot(*(est.pose[:2] - pipe.truth(i)[:2]))))
     return {
         "setup_s": setup,
-        "ms_per_frame": 1e3 * float(np.median(times)),
+        "setup_cpu_s": setup_cpu,
+        "ms_per_frame": 1e3 * float(np.median(times)) if times else float("nan"),
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "median_error_m": float(np.median(errors)),
+        "median_error_m": float(np.median(errors)) if errors else float("nan"),
     }
+
+
+def child(root: Path, localizer: str, frames: int, cache: str) -> dict[str, float]:
+    """measure() in a fresh interpreter (its peak memory is its own)."""
+    cmd = [sys.executable, __file__, "--frames", str(frames), "--child", str(root), localizer, cache]
+    done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, check=False)
+    if done.returncode != 0:
+        raise SystemExit(f"{localizer} on {root} failed:\n{done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -101,10 +120,10 @@ def main() -> None:
     parser.add_argument("--sides", nargs="+", type=int, default=[0, 2500, 5000, 10000, 20000], help="0 = today's map")
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
-    parser.add_argument("--child", nargs=2, metavar=("ROOT", "LOCALIZER"), help=argparse.SUPPRESS)
+    parser.add_argument("--child", nargs=3, metavar=("ROOT", "LOCALIZER", "CACHE"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        print(json.dumps(measure(Path(args.child[0]), args.child[1], args.frames)))
+        print(json.dumps(measure(Path(args.child[0]), args.child[1], args.frames, Path(args.child[2]))))
         return
 
     source = default_recording()
@@ -114,27 +133,25 @@ def main() -> None:
         root = tiled_recording(source, side, cache)
         h, w = image_size(root / "map.png")
         for name in LOCALIZERS:
-            cmd = [sys.executable, __file__, "--frames", str(args.frames), "--child", str(root), name]
-            env = {**os.environ, "PYTHONPATH": str(ROOT)}
-            done = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
-            if done.returncode != 0:
-                raise SystemExit(f"{name} on {root} failed:\n{done.stderr[-2000:]}")
-            cell = json.loads(done.stdout.strip().splitlines()[-1])
-            rows.append({"map px": f"{w} x {h}", "Mpx": w * h / 1e6, "localizer": name, **cell})
+            with tempfile.TemporaryDirectory() as cache:  # cold: an empty map cache; warm: the same cache again
+                cold = child(root, name, args.frames, cache)
+                warm = child(root, name, 0, cache)
+            size = {"map px": f"{w} x {h}", "Mpx": w * h / 1e6, "localizer": name}
+            rows.append({**size, **cold, "cached_setup_s": warm["setup_s"]})
             print(rows[-1], flush=True)
     table = pd.DataFrame(rows)
     small = table.groupby("localizer")["ms_per_frame"].transform("first")
     table["ms vs today"] = table["ms_per_frame"] / small
-    table = table.rename(
-        columns={"setup_s": "set-up s", "ms_per_frame": "ms / frame", "peak_mb": "peak MB", "median_error_m": "median error m"}
-    )
+    names = {"setup_s": "set-up s", "setup_cpu_s": "set-up CPU s", "cached_setup_s": "set-up s, cached", "peak_mb": "peak MB"}
+    table = table.rename(columns={**names, "ms_per_frame": "ms / frame", "median_error_m": "median error m"})
     text = table.to_markdown(index=False, floatfmt=".3g")
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     header = (
         f"Regenerate: `python benchmarks/map_scale.py --frames {args.frames}"
         + (f" --out {args.out}`" if args.out else "`")
-        + f"\n\nDefault recording's map repeated to N x N px  (first row: today's map), first {args.frames} frames,"
-        " one subprocess per row. Targets at 20000 x 20000: set-up < 60 s, peak < 4000 MB, ms / frame within 1.2x of today."
+        + f"\n\nDefault recording's map repeated to N x N px (first row: today's map), first {args.frames} frames,"
+        " one subprocess per row (cold: empty map cache; 'cached': a second subprocess on the cache the first filled)."
+        " Targets at 20000 x 20000: set-up < 60 s, peak < 4000 MB, ms / frame within 1.2x of today."
         f" Load average at the end: {load} (2 cores, shared with other jobs).\n\n"
     )
     print(text)

@@ -79,16 +79,18 @@ def _split_short_long(lengths: np.ndarray) -> float | None:
     return float(np.sqrt(s[i] * s[i + 1])) if ratios[i] > 2.0 else None
 
 
-def _normals(mask: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per-pixel unit normal (image u, v) of the lines in a mask, from its smoothed structure tensor."""
+def _structure_tensor(mask: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Juu, Jvv, Juv) float32: the smoothed structure tensor of a 0/255 mask's lines."""
     m = cv2.GaussianBlur(mask.astype(np.float32) / 255.0, (0, 0), sigma_px)
     gu = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
     gv = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
-    juu = cv2.GaussianBlur(gu * gu, (0, 0), sigma_px)
-    jvv = cv2.GaussianBlur(gv * gv, (0, 0), sigma_px)
-    juv = cv2.GaussianBlur(gu * gv, (0, 0), sigma_px)
+    return tuple(cv2.GaussianBlur(a * b, (0, 0), sigma_px) for a, b in ((gu, gu), (gv, gv), (gu, gv)))  # type: ignore[return-value]
+
+
+def _normal(juu: np.ndarray, jvv: np.ndarray, juv: np.ndarray) -> np.ndarray:
+    """Nx2 unit line normals (image u, -v: world axes) from structure tensor entries."""
     angle = 0.5 * np.arctan2(2.0 * juv, juu - jvv)  # direction of strongest change = across the line
-    return np.cos(angle), np.sin(angle)
+    return np.column_stack([np.cos(angle), -np.sin(angle)])
 
 
 def centre_ridge(sel: np.ndarray) -> np.ndarray:
@@ -164,7 +166,7 @@ def _blocks(shape: tuple[int, ...], side: int, halo: int) -> Iterator[tuple[slic
 
 
 def _ridges(classes: np.ndarray, sigma_px: float) -> dict[LineClass, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Per class, the (rows, cols, Mx2 unit normal in image u, -v) of its centre-ridge pixels in row-major
+    """Per class, the (rows, cols, Mx2 unit line normal in image u, -v) of its centre-ridge pixels in row-major
     order, computed block by block with a halo wider than the normals' smoothing (same values as whole)."""
     halo = 2 * (int(np.ceil(4 * sigma_px)) + 1) + 4  # two Gaussian blurs of radius 4 sigma and a 3x3 Sobel
     found: dict[LineClass, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {c: [] for c in LineClass}
@@ -172,12 +174,12 @@ def _ridges(classes: np.ndarray, sigma_px: float) -> dict[LineClass, tuple[np.nd
         win = classes[wr, wc]
         if not (win[cr, cc] >= 0).any():
             continue
-        nu, nv = _normals((win >= 0).astype(np.uint8) * 255, sigma_px)
+        tensor = _structure_tensor((win >= 0).astype(np.uint8) * 255, sigma_px)
         for c in LineClass:
             sel = win == c if c != LineClass.UNKNOWN else win >= 0
             rows, cols = np.nonzero(centre_ridge(sel)[cr, cc])
             rows, cols = rows + cr.start, cols + cc.start
-            normal = np.column_stack([nu[rows, cols], -nv[rows, cols]])
+            normal = _normal(*(t[rows, cols] for t in tensor))  # only where a ridge is: the angle is costly
             found[c].append((rows + wr.start, cols + wc.start, normal))
     out = {}
     for c, parts in found.items():
@@ -208,7 +210,7 @@ def _table(
     if len(rows):
         whole = band_px is None
         side = TILE * -(-max(h, w) // TILE) if whole else BLOCK
-        halo = 0 if whole else int(np.ceil(band_px)) + 2
+        halo = 0 if whole else int(np.ceil(1.05 * band_px)) + 2  # the 5x5 chamfer distance is within 2 % of L2
         starts = np.searchsorted(rows, np.arange(h + 1))  # ridge pixels of rows [a, b): starts[a]:starts[b]
         for wr, wc, cr, cc in _blocks(shape, side, halo):
             idx = np.arange(starts[wr.start], starts[wr.stop])
@@ -217,12 +219,10 @@ def _table(
                 continue
             src = np.full((wr.stop - wr.start, wc.stop - wc.start), 255, np.uint8)
             src[rows[idx] - wr.start, cols[idx] - wc.start] = 0  # row-major, like OpenCV's DIST_LABEL_PIXEL labels
-            _, lab = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
+            dist, lab = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
             lab = lab[cr, cc]  # 1-based into idx
-            if not whole:  # Euclidean distance from each cell to its ridge pixel
-                r, c = np.ogrid[wr.start + cr.start : wr.start + cr.stop, wc.start + cc.start : wc.start + cc.stop]
-                near = idx.take(lab - 1)
-                lab[(r - rows.take(near)) ** 2 + (c - cols.take(near)) ** 2 > band_px**2] = 0
+            if not whole:
+                lab[dist[cr, cc] > band_px] = 0
             used = np.zeros(len(idx) + 1, bool)
             used[lab] = True
             used[0] = True  # rank 0 of every tile of the block: no marking within the band

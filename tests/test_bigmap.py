@@ -56,7 +56,7 @@ def test_small_blocks_and_band_give_the_whole_raster_answers(handmade_recording:
     q0, n0, in0 = whole.nearest(pts, cls)
     q1, n1, in1 = tiled.nearest(pts, cls)
     d = np.hypot(*(pts - q0).T)
-    near = in0 & (d <= band - RES)  # within the band, wherever the point sits in its cell
+    near = in0 & (d <= 0.97 * band - RES)  # within the band (a chamfer distance: 2 % from L2), wherever in its cell
     assert near.sum() > len(pts) // 10
     assert np.array_equal(q1[near], q0[near]) and np.array_equal(n1[near], n0[near]) and in1[near].all()
     assert not in1[in0 & (d > band + RES)].any()  # beyond the band: no marking (the field gate is a quarter lane)
