@@ -69,8 +69,8 @@ def tiled_recording(source: Path, side: int, cache: Path) -> Path:
 
 
 def cpu_seconds() -> float:
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
+    """CPU seconds of this process so far, all threads (what a busy machine does not inflate)."""
+    return time.process_time()
 
 
 def measure(root: Path, localizer: str, frames: int, cache: Path) -> dict[str, float]:
@@ -90,17 +90,19 @@ def measure(root: Path, localizer: str, frames: int, cache: Path) -> dict[str, f
     rec = pipe.recording
     images = [rec.image(i) for i in range(min(frames, len(rec)))]
     loc.start(initial_pose(rec, cfg.localizer))
-    times, errors = [], []
+    times, cpu, errors = [], [], []
     for i, image in enumerate(images):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), cpu_seconds()
         feats = pipe.extractor.extract(image)
         est = loc.update(FrameInput(i, float(rec.timestamps[i]), feats, _odometry_step(rec, i)))
         times.append(time.perf_counter() - t)
+        cpu.append(cpu_seconds() - c)
         errors.append(float(np.hypot(*(est.pose[:2] - pipe.truth(i)[:2]))))
     return {
         "setup_s": setup,
         "setup_cpu_s": setup_cpu,
         "ms_per_frame": 1e3 * float(np.median(times)) if times else float("nan"),
+        "cpu_ms_per_frame": 1e3 * float(np.mean(cpu)) if cpu else float("nan"),
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "median_error_m": float(np.median(errors)) if errors else float("nan"),
     }
@@ -133,17 +135,18 @@ def main() -> None:
         root = tiled_recording(source, side, cache)
         h, w = image_size(root / "map.png")
         for name in LOCALIZERS:
-            with tempfile.TemporaryDirectory() as cache:  # cold: an empty map cache; warm: the same cache again
-                cold = child(root, name, args.frames, cache)
-                warm = child(root, name, 0, cache)
+            with tempfile.TemporaryDirectory() as fresh:  # cold: an empty map cache; warm: the same cache again
+                cold = child(root, name, args.frames, fresh)
+                warm = child(root, name, 0, fresh)
             size = {"map px": f"{w} x {h}", "Mpx": w * h / 1e6, "localizer": name}
             rows.append({**size, **cold, "cached_setup_s": warm["setup_s"]})
             print(rows[-1], flush=True)
     table = pd.DataFrame(rows)
-    small = table.groupby("localizer")["ms_per_frame"].transform("first")
-    table["ms vs today"] = table["ms_per_frame"] / small
+    small = table.groupby("localizer")["cpu_ms_per_frame"].transform("first")
+    table["CPU ms vs today"] = table["cpu_ms_per_frame"] / small
     names = {"setup_s": "set-up s", "setup_cpu_s": "set-up CPU s", "cached_setup_s": "set-up s, cached", "peak_mb": "peak MB"}
-    table = table.rename(columns={**names, "ms_per_frame": "ms / frame", "median_error_m": "median error m"})
+    frame = {"ms_per_frame": "ms / frame", "cpu_ms_per_frame": "CPU ms / frame", "median_error_m": "median error m"}
+    table = table.rename(columns={**names, **frame})
     text = table.to_markdown(index=False, floatfmt=".3g")
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     header = (
@@ -152,6 +155,8 @@ def main() -> None:
         + f"\n\nDefault recording's map repeated to N x N px (first row: today's map), first {args.frames} frames,"
         " one subprocess per row (cold: empty map cache; 'cached': a second subprocess on the cache the first filled)."
         " Targets at 20000 x 20000: set-up < 60 s, peak < 4000 MB, ms / frame within 1.2x of today."
+        " Wall times are inflated by the machine's load; CPU seconds (all threads of the process;"
+        " per frame: the mean) are the comparable numbers."
         f" Load average at the end: {load} (2 cores, shared with other jobs).\n\n"
     )
     print(text)
