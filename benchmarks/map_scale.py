@@ -103,7 +103,7 @@ def measure(root: Path, localizer: str, frames: int, cache: Path) -> dict[str, f
         "setup_cpu_s": setup_cpu,
         "ms_per_frame": 1e3 * float(np.median(times)) if times else float("nan"),
         "cpu_ms_per_frame": 1e3 * float(np.mean(cpu)) if cpu else float("nan"),
-        "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "peak_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
         "median_error_m": float(np.median(errors)) if errors else float("nan"),
     }
 

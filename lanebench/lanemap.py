@@ -3,9 +3,14 @@
 From the aerial marking mask it keeps only line-shaped components (width close to the marking
 width, elongated), labels them solid or dashed by their length, measures the marking width,
 dash length and dash period from the map itself, and precomputes, for each class and for all
-markings together, a nearest-marking table over the whole raster (OpenCV's labelled distance
-transform) and the local line normal of every marking pixel. A query is then one table read per
-point: this is the likelihood field the robust tracker and the particle filter score against.
+markings together, a nearest-marking table (OpenCV's labelled distance transform) and the local
+line normal of every marking pixel. A query is then a few table reads per point: this is the
+likelihood field the robust tracker and the particle filter score against.
+
+Large maps: components are labelled in row strips cut on empty rows, ridges, normals and tables are
+computed in blocks grown by their reach, and a table may be limited to a band around the paint and
+is stored in small tiles that exist only where the band is, so memory and set-up grow with the map's
+paint, and the answers are those of the whole-raster computation.
 """
 
 from __future__ import annotations
