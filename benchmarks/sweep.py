@@ -1,20 +1,20 @@
 """Wall time of one sweep on 1 and on 2 joblib workers (the ratio is what a second core buys).
 
-    python benchmarks/sweep.py --out results/sweep_scaling.md          # +sweep=roi, 150 frames per job, median of 3
+    python benchmarks/sweep.py --out results/sweep_scaling.md          # 6 jobs of 150 frames, median of 3 sweeps
     python benchmarks/sweep.py --frames 40 --repeats 1                 # quick look
 
-Each sweep is `python -m lanebench +sweep=roi hydra/launcher=joblib hydra.launcher.n_jobs=N` in a fresh
-sweep folder (resume=false, rerun off), timed from the command's start to its exit: worker start-up, the
-recording and map set-up of every job, the jobs and the aggregation all count. The recording is generated
-before the first timing (the cache is warm, as for any sweep after the first run). The machine's load
-average is recorded beside each time: other processes on the 2 cores make the 2-worker time worse.
+Each sweep is `python -m lanebench -m AXIS hydra/launcher=joblib hydra.launcher.n_jobs=N` in a fresh sweep
+folder (resume=false, rerun off), timed from the command's start to its exit: worker start-up, the recording
+and map set-up of every job, the jobs and the aggregation all count. The default axis gives 6 jobs of equal
+cost on the default recording (an odd count would leave one worker idle for a round). The recording is
+generated before the first timing (the cache is warm, as for any sweep after the first run). The machine's
+load average is recorded beside each time: other processes on the 2 cores make the 2-worker time worse.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -23,17 +23,21 @@ from pathlib import Path
 
 import pandas as pd
 
+from lanebench.config import compose
+from lanebench.datasets import load_dataset
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def sweep_seconds(workers: int, frames: int, sweep: str) -> tuple[float, float]:
+def sweep_seconds(workers: int, frames: int, axis: str) -> tuple[float, float]:
     """(wall seconds, 1-minute load average just before) of one sweep on `workers` joblib workers."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [
             sys.executable,
             "-m",
             "lanebench",
-            f"+sweep={sweep}",
+            "-m",
+            axis,
             "hydra/launcher=joblib",
             f"hydra.launcher.n_jobs={workers}",
             f"hydra.sweep.dir={tmp}/sweep",
@@ -53,16 +57,16 @@ def sweep_seconds(workers: int, frames: int, sweep: str) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sweep", default="roi")
+    parser.add_argument("--axis", default="localizer.spread_xy=0.02,0.03,0.04,0.05,0.06,0.07", help="swept override")
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
     args = parser.parse_args()
-    sweep_seconds(1, 1, args.sweep)  # warm the recording cache (generation is not part of the sweep's time)
+    load_dataset(compose([f"dataset.max_frames={args.frames}"]).dataset, progress=False)  # generation is not timed
     rows = []
     for rep in range(args.repeats):
         for workers in (1, 2):  # interleaved, so that a change in the machine's load hits both
-            wall, load = sweep_seconds(workers, args.frames, args.sweep)
+            wall, load = sweep_seconds(workers, args.frames, args.axis)
             rows.append({"repeat": rep, "workers": workers, "wall s": wall, "load before": load})
             print(rows[-1], flush=True)
     runs = pd.DataFrame(rows)
@@ -72,9 +76,10 @@ def main() -> None:
     text = med.to_markdown(index=False, floatfmt=".2f")
     each = runs.to_markdown(index=False, floatfmt=".2f")
     header = (
-        f"Regenerate: `python benchmarks/sweep.py --sweep {args.sweep} --frames {args.frames} --repeats {args.repeats}"
+        f"Regenerate: `python benchmarks/sweep.py --axis {args.axis} --frames {args.frames} --repeats {args.repeats}"
         + (f" --out {args.out}`" if args.out else "`")
-        + f"\n\n`+sweep={args.sweep}` with `dataset.max_frames={args.frames}`, rerun off, joblib launcher, median of"
+        + f"\n\n`-m {args.axis}` (default recording) with `dataset.max_frames={args.frames}`, rerun off, joblib launcher,"
+        " median of"
         f" {args.repeats} sweeps per worker count on {os.cpu_count()} cores shared with other jobs (load average"
         " before each sweep beside it). Target: 2 workers <= 0.6x the 1-worker time.\n\n"
     )

@@ -4,7 +4,9 @@ map's set-up is paid once per machine. `dataset.cache_dir=''` turns it off."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib
 import json
 import os
 import pickle
@@ -14,14 +16,23 @@ from typing import TypeVar
 
 from lanebench.recording import MapInfo
 
-CACHE_VERSION = "1"  # bump when what a key builds changes (extraction or LaneMap code)
+SOURCES = ("lanebench.features.aerial", "lanebench.features.segment", "lanebench.lanemap")  # code of the products
 T = TypeVar("T")
 
 
+@functools.cache
+def code_digest() -> str:
+    """Digest of the modules that compute the cached products: editing one of them invalidates the cache."""
+    digest = hashlib.sha256()
+    for name in SOURCES:
+        digest.update(Path(str(importlib.import_module(name).__file__)).read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def map_key(info: MapInfo, *settings: object) -> str:
-    """Digest of the map image (path, size, modification time), its placement and the settings' reprs."""
+    """Digest of the map image (path, size, modification time), its placement, the settings' reprs and the code."""
     stat = info.image.stat()
-    fields = [CACHE_VERSION, str(info.image.resolve()), stat.st_size, stat.st_mtime_ns]
+    fields = [code_digest(), str(info.image.resolve()), stat.st_size, stat.st_mtime_ns]
     fields += [info.resolution, list(info.origin), info.height, info.width, [repr(s) for s in settings]]
     return hashlib.sha256(json.dumps(fields).encode()).hexdigest()[:24]
 

@@ -375,7 +375,8 @@ def test_image_every_logs_fewer_images(tmp_path: Path) -> None:
     """image_every=3: camera, BEV and mask images on frames 0 and 3 only; poses and metrics on every frame."""
     path = tmp_path / "sparse.rrd"
     rng = np.random.default_rng(1)
-    with RunLogger(path, map_cloud_world=rng.uniform(-2, 2, (100, 2)), map_image_bgr=None, map_extent=EXTENT, image_every=3) as log:
+    cloud = rng.uniform(-2, 2, (100, 2))
+    with RunLogger(path, map_cloud_world=cloud, map_image_bgr=None, map_extent=EXTENT, image_every=3) as log:
         for i in range(N_FRAMES):
             log.log_frame(_frame_log(i, rng))
     for entity in ("/camera/image", "/bev/image", "/bev/mask"):
