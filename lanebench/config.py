@@ -53,6 +53,7 @@ def config_fingerprint(cfg: DictConfig) -> str:
     dataset = data.get("dataset", {})
     if dataset.get("kind") == "folder" and dataset.get("path"):  # a synthetic recording is determined by its config
         dataset["files"] = recording_fingerprint(Path(str(dataset["path"])).expanduser())
+        dataset.pop("cache_dir", None)  # where map features are cached changes no result
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -210,9 +211,11 @@ class LoggingSettings:
     map_image: bool = True
     jpeg_quality: int = 80
     progress: bool = True
+    image_every: int = 1
 
     def __post_init__(self) -> None:
         require(1 <= self.jpeg_quality <= 100, "logging.jpeg_quality", f"must be within [1, 100], got {self.jpeg_quality}")
+        require(self.image_every >= 1, "logging.image_every", f"must be >= 1, got {self.image_every}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -29,6 +29,7 @@ from lanebench.localizers import (
     RobustSettings,
 )
 from lanebench.localizers.mount import MountEstimator, MountFilter
+from lanebench.map_cache import cache_directory, cached, map_key
 from lanebench.metrics import SuccessCriteria
 from lanebench.recording import MapInfo, Recording
 from lanebench.registration import make_backend
@@ -41,7 +42,6 @@ class Pipeline:
 
     cfg: DictConfig
     recording: Recording
-    map_bgr: np.ndarray
     extractor: OnboardExtractor
     aerial: AerialFeatures
     settings: LocalizerSettings  # the paper localizer's (the configured one, or its defaults)
@@ -69,11 +69,23 @@ class Pipeline:
         return self.recording.groundtruth.pose(frame)  # type: ignore[union-attr]
 
     @cached_property
+    def map_bgr(self) -> np.ndarray:
+        """The aerial image (read again on first use: set-up does not keep a large map's pixels around)."""
+        return self.recording.map_layers()[0]
+
+    @cached_property
     def lanemap(self) -> LaneMap:
-        """The whole map's cleaned, classified markings and nearest tables (built on first use)."""
+        """The whole map's cleaned, classified markings and nearest tables (built on first use).
+
+        The tables reach half a lane width from the markings (no point between two lines is farther from
+        both; the field's gate is a quarter lane width), so their memory follows the paint, not the map."""
         clean = self.cfg.localizer.get("clean_map", True) is not False
+        band = None if self.lane_width is None else 0.5 * self.lane_width
+        info = self.recording.map_info
+        key = map_key(info, to_dataclass(AerialSettings, self.cfg.extractor.aerial, "extractor.aerial"), "lanemap", clean, band)
         unknown = self.aerial.unknown.mask | self.aerial.wide  # a marking under glare or crossing a light streak is not seen
-        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, clean=clean, unknown=unknown)
+        build = lambda: LaneMap.build(self.aerial.mask, info, self.aerial.glare, clean=clean, band=band, unknown=unknown)  # noqa: E731
+        return cached(cache_directory(self.cfg.dataset.get("cache_dir")), key, build)
 
     @property
     def mount_choice(self) -> str | None:
@@ -194,15 +206,20 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     require(isinstance(scale, int | float) and scale > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {scale!r}")
     extractor.settings = replace(onboard, scale=float(scale))
 
-    map_bgr, map_valid = rec.map_layers()
     aerial_settings = to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial")
-    aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings, map_valid)
-    if len(aerial.points) == 0:
-        raise no_markings_error(map_bgr, rec.map_info, aerial_settings)
+
+    def extract() -> AerialFeatures:
+        map_bgr, map_valid = rec.map_layers()
+        aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings, map_valid)
+        if len(aerial.points) == 0:
+            raise no_markings_error(map_bgr, rec.map_info, aerial_settings)
+        return aerial
+
+    aerial = cached(cache_directory(cfg.dataset.get("cache_dir")), map_key(rec.map_info, aerial_settings), extract)
     name = str(cfg.localizer.get("name", "paper"))
     require(name in LOCALIZERS, "localizer.name", f"unknown localizer {name!r} (available: {', '.join(LOCALIZERS)})")
     paper = name == "paper"
     settings = to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=SHARED_KEYS) if paper else LocalizerSettings()
     criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")
     criteria.validate()
-    return Pipeline(cfg, rec, map_bgr, extractor, aerial, replace(settings, seed=int(cfg.seed)), criteria)
+    return Pipeline(cfg, rec, extractor, aerial, replace(settings, seed=int(cfg.seed)), criteria)
