@@ -249,13 +249,14 @@ def validate(cfg: DictConfig) -> None:
     from lanebench.localizers import SHARED_KEYS, LocalizerSettings, RobustSettings
     from lanebench.metrics import SuccessCriteria
     from lanebench.world.generate import SyntheticConfig
+    from lanebench.world.presets import apply_preset
 
     init_keys = ("init", "initial_pose", "init_perturbation")
     to_dataclass(RunSettings, {"seed": cfg.seed, "resume": cfg.resume}, "")
     to_dataclass(DatasetSettings, cfg.dataset, "dataset", ignore=("world",))
     if cfg.dataset.get("kind") == "synthetic":
         try:
-            to_dataclass(SyntheticConfig, cfg.dataset.world, "dataset.world")
+            to_dataclass(SyntheticConfig, apply_preset(_plain(cfg.dataset.world, ())), "dataset.world")
         except ConfigError as exc:  # SyntheticConfig's own range checks name the bare field
             key = exc.key if exc.key.startswith("dataset.world") else f"dataset.world.{exc.key}"
             raise ConfigError(key, exc.problem) from None

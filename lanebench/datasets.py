@@ -11,14 +11,16 @@ from lanebench.errors import ConfigError, require
 from lanebench.recording import Recording, load_recording
 
 
-def synthetic_config(world: DictConfig) -> Any:
-    """SyntheticConfig from the `dataset.world` mapping; bad keys or values name dataset.world.<key>."""
+def synthetic_config(world: DictConfig | dict[str, Any]) -> Any:
+    """SyntheticConfig from the `dataset.world` mapping (its preset filling the keys left null); bad keys or
+    values name dataset.world.<key>."""
     from lanebench.world.generate import SyntheticConfig
+    from lanebench.world.presets import apply_preset
 
-    values = OmegaConf.to_container(world, resolve=True)
+    values = OmegaConf.to_container(world, resolve=True) if isinstance(world, DictConfig) else dict(world)
     assert isinstance(values, dict)
     try:
-        return SyntheticConfig.from_dict({str(k): v for k, v in values.items()})
+        return SyntheticConfig.from_dict(apply_preset({str(k): v for k, v in values.items()}))
     except ConfigError as exc:
         raise ConfigError(f"dataset.world.{exc.key}", exc.problem) from None
     except (TypeError, ValueError) as exc:

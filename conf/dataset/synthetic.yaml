@@ -1,5 +1,6 @@
 # The built-in synthetic world: generated on first use, cached by its config (LANEBENCH_CACHE).
 # Every field of lanebench.world.generate.SyntheticConfig can be overridden: dataset.world.track=kidney
+# A null (~) key takes the preset's value (lanebench/world/presets.py): preset=tape | duckietown | road
 kind: synthetic
 cache_dir: ${oc.env:LANEBENCH_CACHE,'~/.cache/lanebench'}  # generated recordings live here
 max_frames: null  # process only the first N frames (null = all)
@@ -7,20 +8,26 @@ strict: false     # false: an unreadable frame is flagged "unreadable" and the r
 world:
   name: ''
   seed: ${seed}  # from the top-level seed
-  track: oval  # oval | kidney | rectangle | trefoil
-  lane_width: 0.3  # metres between adjacent marking centres (1:10 road)
-  line_width: 0.025
-  dash_length: 0.15
-  gap_length: 0.15
+  preset: tape  # tape (1:10 tape track) | duckietown (tiles, yellow centre line) | road (3.5 m lanes, 10 cm/px map)
+  track: null  # oval | kidney | rectangle | trefoil | tiles4x3 | tiles6x3 (null: the preset's)
+  lane_width: null  # metres between adjacent marking centres
+  line_width: null
+  dash_length: null
+  gap_length: null
+  track_scale: null  # the layout enlarged this many times
+  centre_width: null  # centre dash width (null in the preset: line_width)
+  centre_colour: null  # white | yellow
   dash_drop: 0.0  # fraction of centre-line dashes missing (worn paint)
-  ground_resolution: 0.0025
-  room_margin: 1.4
-  n_boxes: 4
-  wall_strip: true
-  pipe: true
-  cable: true
-  map_resolution: 0.005  # metres per aerial-map pixel
-  map_margin: 0.6
+  ground_resolution: null
+  room_margin: null
+  n_boxes: null
+  wall_strip: null
+  pipe: null
+  cable: null
+  floor_bgr: null
+  joint_spacing: null  # floor joints / tile seams (0: none)
+  map_resolution: null  # metres per aerial-map pixel
+  map_margin: null
   n_glare: 7
   glare_strength: 0.5  # 1.0 saturates reflections into holes in the tape (hard)
   illumination_gradient: 0.25
@@ -29,15 +36,15 @@ world:
   map_jpeg_quality: 82
   image_width: 640
   image_height: 480
-  fx: 400.0
-  fy: 400.0
+  fx: null
+  fy: null
   cx: 320.0
   cy: 240.0
   distortion: [0.0, 0.0, 0.0, 0.0, 0.0]
-  mount_x: 0.1
+  mount_x: null
   mount_y: 0.0
-  mount_z: 0.18
-  mount_pitch_deg: 22.0
+  mount_z: null
+  mount_pitch_deg: null
   mount_yaw_deg: 0.0
   mount_roll_deg: 0.0
   wobble_deg: 0.7
@@ -50,14 +57,14 @@ world:
   frame_format: jpg  # jpg | png (lossless, about 6x larger)
   frame_jpeg_quality: 95
   renderer: fast  # fast (homography warps) | exact (a ray per pixel; same picture within a grey level, ~10x slower)
-  speed: 0.5
+  speed: null
   fps: 30.0
   n_frames: null  # null = `laps` laps
   laps: 1.0
   start_s: 0.0
   speed_variation: 0.0
-  wander: 0.025
-  wander_wavelength: 4.0
+  wander: null
+  wander_wavelength: null
   odom_scale_error: 0.02
   odom_yaw_bias: 0.004
   odom_trans_noise: 0.01

@@ -28,6 +28,7 @@ class FloorStyle:
     n_stains: int = 14
     n_scuffs: int = 30
     tape_bgr: tuple[float, float, float] = (214.0, 222.0, 226.0)  # slightly off-white tape
+    yellow_bgr: tuple[float, float, float] = (40.0, 190.0, 225.0)  # yellow tape or paint
     tape_wear: float = 0.06  # relative brightness std along the tape
 
 
@@ -133,6 +134,10 @@ def tape_layer(grid: Grid, markings: list[Marking], style: FloorStyle, rng: np.r
     cover, _ = rasterise_markings(markings, grid, antialias=True)
     wear = 1.0 + style.tape_wear * fractal_field(grid.shape, (0.5 / grid.resolution, 0.05 / grid.resolution), (0.7, 0.5), rng)
     tape = np.asarray(style.tape_bgr, np.float32)[None, None, :] * wear[..., None]
+    yellow = [m for m in markings if m.colour == "yellow"]
+    if yellow:  # a white-only world skips this: its bytes stay those of the white-only generator
+        share = rasterise_markings(yellow, grid, antialias=True)[0].astype(np.float32)[..., None] / 255.0
+        tape += share * (np.asarray(style.yellow_bgr, np.float32) - np.asarray(style.tape_bgr, np.float32)) * wear[..., None]
     _, exact = rasterise_markings(markings, grid, antialias=False)
     return Tape(cover.astype(np.float32) / 255.0, tape, exact)
 

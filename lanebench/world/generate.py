@@ -28,7 +28,7 @@ from lanebench.world.camera_render import RENDERERS, ray_grid, render_frame
 from lanebench.world.clutter import ClutterSpec
 from lanebench.world.drive import DriveSpec, Run, drive, frame_count, lane_centre
 from lanebench.world.floor import FloorStyle
-from lanebench.world.markings import RoadSpec
+from lanebench.world.markings import MARKING_COLOURS, RoadSpec
 from lanebench.world.noise import rng_for
 from lanebench.world.photometric import Exposure, OnboardStyle
 from lanebench.world.scene import World, WorldSpec, build_world
@@ -37,6 +37,14 @@ from lanebench.world.track import TRACK_NAMES, make_track
 
 GENERATOR_VERSION = "3"  # bump whenever the same config renders other bytes (2: homography renderer, 3: numpy noise)
 COMPLETE_MARKER = ".lanebench-complete"
+# fields added after version 3 and their defaults (which render what version 3 rendered): see SyntheticConfig.to_dict
+_LATER_FIELDS: dict[str, Any] = {
+    "track_scale": 1.0,
+    "centre_width": None,
+    "centre_colour": "white",
+    "floor_bgr": (108.0, 118.0, 128.0),
+    "joint_spacing": 2.4,
+}
 TRUTH_DIR = "truth"
 
 
@@ -48,11 +56,14 @@ class SyntheticConfig:
     seed: int = 0
     # track and paint
     track: str = "oval"
+    track_scale: float = 1.0  # the layout enlarged this many times (the road preset: full size)
     lane_width: float = 0.30  # metres between adjacent marking centres
     line_width: float = 0.025
     dash_length: float = 0.15
     gap_length: float = 0.15
     dash_drop: float = 0.0  # fraction of centre dashes missing (worn paint), in the world and so in both views
+    centre_width: float | None = None  # width of the centre dashes (None: line_width)
+    centre_colour: str = "white"  # white | yellow
     # world around the track
     ground_resolution: float = 0.0025  # metres per texel of the true floor the camera sees
     room_margin: float = 1.4  # metres from the outer paint edge to the walls
@@ -60,6 +71,8 @@ class SyntheticConfig:
     wall_strip: bool = True
     pipe: bool = True
     cable: bool = True
+    floor_bgr: tuple[float, ...] = (108.0, 118.0, 128.0)  # the bare floor's colour
+    joint_spacing: float = 2.4  # metres between floor joints / tile seams (0 = none)
     # aerial map
     map_resolution: float = 0.005  # metres per map pixel
     map_margin: float = 0.6  # metres of floor around the outer paint edge
@@ -111,6 +124,10 @@ class SyntheticConfig:
     def __post_init__(self) -> None:
         require(self.track in TRACK_NAMES, "track", f"unknown track {self.track!r}; choose one of {', '.join(TRACK_NAMES)}")
         require(self.lane_width > self.line_width > 0, "lane_width", "needs lane_width > line_width > 0")
+        require(self.track_scale > 0, "track_scale", f"must be > 0, got {self.track_scale}")
+        require(self.centre_width is None or self.centre_width > 0, "centre_width", f"must be > 0, got {self.centre_width}")
+        require(self.centre_colour in MARKING_COLOURS, "centre_colour", f"must be one of {', '.join(MARKING_COLOURS)}")
+        require(len(self.floor_bgr) == 3, "floor_bgr", f"needs 3 values (blue, green, red), got {list(self.floor_bgr)}")
         require(self.dash_length > 0 and self.gap_length >= 0, "dash_length", "dash_length must be > 0 and gap_length >= 0")
         require(0.0 <= self.dash_drop <= 1.0, "dash_drop", f"must be within [0, 1], got {self.dash_drop}")
         for key in ("ground_resolution", "map_resolution", "fx", "fy", "mount_z", "speed", "fps", "laps"):
@@ -130,14 +147,21 @@ class SyntheticConfig:
         unknown = sorted(set(data) - known)
         require(not unknown, unknown[0] if unknown else "", "unknown synthetic config key")
         values = dict(data)
-        if "distortion" in values:
-            values["distortion"] = tuple(float(d) for d in values["distortion"])
+        for key in ("distortion", "floor_bgr"):
+            if key in values:
+                values[key] = tuple(float(d) for d in values[key])
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON/YAML-safe mapping of every field."""
+        """Plain JSON/YAML-safe mapping of every field; a field added after generator version 3 is left out while
+        it has its default, so the recordings made before it keep their config hash and their truth/config.yaml."""
         d = asdict(self)
+        for key, default in _LATER_FIELDS.items():
+            if d[key] == default:
+                del d[key]
         d["distortion"] = list(self.distortion)
+        if "floor_bgr" in d:
+            d["floor_bgr"] = list(self.floor_bgr)
         return d
 
     @property
@@ -147,12 +171,17 @@ class SyntheticConfig:
 
     def road(self) -> RoadSpec:
         """Road cross-section and paint pattern."""
-        return RoadSpec(self.lane_width, self.line_width, self.dash_length, self.gap_length, self.dash_drop)
+        return RoadSpec(
+            self.lane_width, self.line_width, self.dash_length, self.gap_length, self.dash_drop, self.centre_width, self.centre_colour
+        )
 
     def world_spec(self) -> WorldSpec:
         """Everything that defines the physical world."""
         clutter = ClutterSpec(n_boxes=self.n_boxes, wall_strip=self.wall_strip, pipe=self.pipe, cable=self.cable)
-        return WorldSpec(self.track, self.road(), FloorStyle(), clutter, self.ground_resolution, self.room_margin, self.seed)
+        floor = FloorStyle(base_bgr=tuple(self.floor_bgr), joint_spacing=self.joint_spacing)  # type: ignore[arg-type]
+        return WorldSpec(
+            self.track, self.road(), floor, clutter, self.ground_resolution, self.room_margin, self.seed, self.track_scale
+        )
 
     def aerial_style(self) -> AerialStyle:
         """How the drone map is captured and degraded."""
@@ -219,7 +248,7 @@ def camera_schedules(cfg: SyntheticConfig, n: int) -> tuple[list[Exposure], np.n
 
 def run_length(cfg: SyntheticConfig) -> int:
     """Frames of the configured run (n_frames, or enough for `laps` laps), without building the world."""
-    return frame_count(lane_centre(make_track(cfg.track), cfg.road()), cfg.drive_spec())
+    return frame_count(lane_centre(make_track(cfg.track, scale=cfg.track_scale), cfg.road()), cfg.drive_spec())
 
 
 def default_workers() -> int:

@@ -14,6 +14,9 @@ import numpy as np
 from lanebench.world.track import Centreline
 
 
+MARKING_COLOURS = ("white", "yellow")
+
+
 class MarkingKind(IntEnum):
     """Label values used in truth label images (0 means no marking)."""
 
@@ -30,12 +33,21 @@ class RoadSpec:
     dash_length: float = 0.15
     gap_length: float = 0.15
     dash_drop: float = 0.0  # probability that a dash is missing (worn paint)
+    centre_width: float | None = None  # width of the centre dashes (None: line_width)
+    centre_colour: str = "white"  # white | yellow (Duckietown's and many roads' centre line)
 
     def __post_init__(self) -> None:
         if not (self.lane_width > self.line_width > 0 and self.dash_length > 0 and self.gap_length >= 0):
             raise ValueError(f"impossible road geometry: {self}")
         if not 0.0 <= self.dash_drop <= 1.0:
             raise ValueError(f"dash_drop must be within [0, 1], got {self.dash_drop}")
+        if self.centre_colour not in MARKING_COLOURS:
+            raise ValueError(f"centre_colour must be one of {', '.join(MARKING_COLOURS)}, got {self.centre_colour!r}")
+
+    @property
+    def dash_width(self) -> float:
+        """Width of the centre dashes."""
+        return self.line_width if self.centre_width is None else self.centre_width
 
     @property
     def half_width(self) -> float:
@@ -53,6 +65,7 @@ class Marking:
     closed: bool
     width: float
     rings: tuple[np.ndarray, ...]  # each (M, 2) world metres; painted = inside an odd number of rings
+    colour: str = "white"  # one of MARKING_COLOURS
 
 
 def solid_line(track: Centreline, offset: float, width: float, name: str) -> Marking:
@@ -84,9 +97,9 @@ def dashed_line(track: Centreline, road: RoadSpec, rng: np.random.Generator | No
             continue
         s = np.linspace(s0, s1, max(2, int(np.ceil((s1 - s0) / step)) + 1))
         xy, h = track.at(s)
-        n = np.column_stack([-np.sin(h), np.cos(h)]) * (road.line_width / 2)
+        n = np.column_stack([-np.sin(h), np.cos(h)]) * (road.dash_width / 2)
         ring = np.vstack([xy + n, (xy - n)[::-1]])
-        out.append(Marking(MarkingKind.DASHED, f"centre_dash_{k:03d}", xy, False, road.line_width, (ring,)))
+        out.append(Marking(MarkingKind.DASHED, f"centre_dash_{k:03d}", xy, False, road.dash_width, (ring,), road.centre_colour))
     return out
 
 

@@ -17,6 +17,8 @@ from lanebench.world.room import Room, make_room
 from lanebench.world.track import Centreline, make_track
 
 MIP_LEVELS = 5  # floor texture pyramid depth (each level halves the resolution)
+ROOM_HEIGHT = 2.6  # metres of wall around a 1:10 layout, and its texel; both grow with the layout's scale
+WALL_TEXEL = 0.005
 
 
 @dataclass(frozen=True)
@@ -30,6 +32,7 @@ class WorldSpec:
     ground_resolution: float = 0.0025  # metres per texel of the true floor texture
     room_margin: float = 1.4  # metres from the outer paint edge to the walls
     seed: int = 0
+    track_scale: float = 1.0  # the layout enlarged this many times (make_track)
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,13 +89,13 @@ def build_world(spec: WorldSpec) -> World:
 
     The walls and the tape do not depend on the floor under them: a second thread makes them meanwhile.
     """
-    track = make_track(spec.track)
+    track = make_track(spec.track, scale=spec.track_scale)
     markings = road_markings(track, spec.road, rng_for(spec.seed, "dash_drop"))
     clutter = place_clutter(track, spec.road, spec.clutter, rng_for(spec.seed, "clutter"))
     room_bounds = track.bounds(spec.road.half_width + spec.room_margin)
     grid = Grid.covering(room_bounds, spec.ground_resolution, multiple=2 ** (MIP_LEVELS - 1))
     with ThreadPoolExecutor(1, thread_name_prefix="lanebench-world") as pool:
-        room = pool.submit(make_room, room_bounds, rng_for(spec.seed, "walls"))
+        room = pool.submit(make_room, room_bounds, rng_for(spec.seed, "walls"), ROOM_HEIGHT * spec.track_scale, WALL_TEXEL * spec.track_scale)
         tape = pool.submit(tape_layer, grid, markings, spec.floor, rng_for(spec.seed, "tape"))
         floor = paint_floor(grid, spec.floor, rng_for(spec.seed, "floor"))
         _wall_dirt(grid, room_bounds, floor)

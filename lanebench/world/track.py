@@ -1,4 +1,4 @@
-"""Named closed track layouts (1:10 road in a 6-10 m room) as centrelines resampled by arc length.
+"""Named closed track layouts (1:10 road in a 6-10 m room, Duckietown tile loops) as centrelines resampled by arc length.
 
 Every layout runs counter-clockwise in the world frame (x right, y up) and starts (s = 0) at
 the middle of its bottom side heading +x, so the right-hand lane is the outer one.
@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-DEFAULT_SPACING = 0.01  # metres between centreline samples
+DEFAULT_SPACING = 0.01  # metres between centreline samples (of the unscaled layout)
+DUCKIETOWN_TILE = 0.585  # metres: the road tiles the tile layouts are made of (the Duckietown specification)
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,12 +134,19 @@ LAYOUTS: dict[str, Callable[[], np.ndarray]] = {
     "kidney": _kidney,
     "rectangle": lambda: _rounded_rectangle(width=5.0, height=3.2, radius=0.8),
     "trefoil": _trefoil,  # added after the robust tracker was developed: its check of generalisation
+    # loops of Duckietown road tiles: the centreline runs through the tile centres, each curve tile turns by a
+    # quarter circle of half a tile's radius (a loop of a x b tiles spans (a - 1) x (b - 1) tiles)
+    "tiles4x3": lambda: _rounded_rectangle(3 * DUCKIETOWN_TILE, 2 * DUCKIETOWN_TILE, DUCKIETOWN_TILE / 2),
+    "tiles6x3": lambda: _rounded_rectangle(5 * DUCKIETOWN_TILE, 2 * DUCKIETOWN_TILE, DUCKIETOWN_TILE / 2),
 }
 TRACK_NAMES: tuple[str, ...] = tuple(LAYOUTS)
 
 
-def make_track(name: str, spacing: float = DEFAULT_SPACING) -> Centreline:
-    """The named layout's centreline (see TRACK_NAMES), counter-clockwise, starting bottom-middle heading +x."""
+def make_track(name: str, spacing: float = DEFAULT_SPACING, scale: float = 1.0) -> Centreline:
+    """The named layout's centreline (see TRACK_NAMES) enlarged `scale` times (a full-size road: the 1:10 layout
+    times ten), counter-clockwise, starting bottom-middle heading +x; samples `spacing` x `scale` apart."""
     if name not in LAYOUTS:
         raise ValueError(f"unknown track {name!r}; choose one of {', '.join(TRACK_NAMES)}")
-    return resample_closed(LAYOUTS[name](), spacing, name)
+    if scale == 1.0:
+        return resample_closed(LAYOUTS[name](), spacing, name)
+    return resample_closed(LAYOUTS[name]() * scale, spacing * scale, name)
