@@ -25,6 +25,7 @@ from lanebench.localizers import Estimate, FrameInput
 from lanebench.metrics import SuccessCriteria, frame_errors, mount_errors, summarize
 from lanebench.pipeline import build_pipeline
 from lanebench.recording import Recording, Trajectory, write_tum
+from lanebench.scale import format_derived
 
 
 @dataclass
@@ -136,6 +137,8 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     out_dir.mkdir(parents=True, exist_ok=True)
     pipe = build_pipeline(cfg, progress=bool(cfg.logging.progress))
     rec, extractor, aerial, criteria, scale = pipe.recording, pipe.extractor, pipe.aerial, pipe.criteria, pipe.scale
+    if pipe.derived:
+        print(format_derived(pipe.road_scale, pipe.derived), flush=True)
     n_frames = len(rec) if cfg.dataset.max_frames is None else min(len(rec), int(cfg.dataset.max_frames))
     require(n_frames >= 1, "dataset.max_frames", "must be >= 1")
     localizer = pipe.make_localizer()
@@ -202,6 +205,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
             **localizer.summary(),
             "backend": str(cfg.backend.name) if localizer.name == "paper" else "likelihood field",
             "scale": float(scale),
+            "road_scale": pipe.road_scale.summary(pipe.derived),
             "n_map_points": len(aerial.points),
             "config_fingerprint": fingerprint,
         }

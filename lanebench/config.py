@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 from omegaconf import Container, DictConfig, OmegaConf
 
 from lanebench.errors import ConfigError, require
+from lanebench.lanemap import check_colours
 from lanebench.recording import recording_fingerprint
 
 T = TypeVar("T")
@@ -189,11 +190,23 @@ class ExtractorSettings:
     """The `extractor` keys outside the onboard / aerial settings."""
 
     lane_width: float | None = None
+    marking_width: float | str | None = None  # metres, or auto / null: measured on the map when a knob needs it
+    classes: tuple[str, ...] | str = "auto"  # marking colours: auto (paper: white; robust: white and yellow) or a list
     scale_frames: int = 10
     scale: float | str = 1.0  # extractor.onboard.scale: a factor or 'auto'
 
     def __post_init__(self) -> None:
         require(self.lane_width is None or self.lane_width > 0, "extractor.lane_width", f"must be > 0, got {self.lane_width}")
+        mw = self.marking_width
+        require(
+            mw in (None, "auto") or (isinstance(mw, float) and mw > 0),
+            "extractor.marking_width",
+            f"must be > 0 or auto, got {mw!r}",
+        )
+        if isinstance(self.classes, str):
+            require(self.classes == "auto", "extractor.classes", f"must be auto or a list of colours, got {self.classes!r}")
+        else:
+            check_colours(self.classes, "extractor.classes")
         require(self.scale_frames >= 1, "extractor.scale_frames", f"must be >= 1, got {self.scale_frames}")
         scale_ok = self.scale == "auto" or (isinstance(self.scale, float) and self.scale > 0)
         require(scale_ok, "extractor.onboard.scale", f"must be > 0 or 'auto', got {self.scale!r}")
@@ -248,9 +261,11 @@ def validate(cfg: DictConfig) -> None:
     from lanebench.features.onboard import OnboardSettings
     from lanebench.localizers import SHARED_KEYS, LocalizerSettings, RobustSettings
     from lanebench.metrics import SuccessCriteria
+    from lanebench.scale import TAPE, resolve
     from lanebench.world.generate import SyntheticConfig
     from lanebench.world.presets import apply_preset
 
+    cfg, _ = resolve(cfg, TAPE)  # knobs left auto are checked at their tape values (the recording sets them later)
     init_keys = ("init", "initial_pose", "init_perturbation")
     to_dataclass(RunSettings, {"seed": cfg.seed, "resume": cfg.resume}, "")
     to_dataclass(DatasetSettings, cfg.dataset, "dataset", ignore=("world",))

@@ -16,7 +16,8 @@ from enum import IntEnum
 import cv2
 import numpy as np
 
-from lanebench.features.segment import component_shapes
+from lanebench.errors import require
+from lanebench.features.segment import component_shapes, typical_width_px
 from lanebench.recording import MapInfo
 
 
@@ -26,6 +27,31 @@ class LineClass(IntEnum):
     SOLID = 0
     DASHED = 1
     UNKNOWN = 2
+
+
+class Colour(IntEnum):
+    """Paint colour, a second attribute of a marking beside its LineClass."""
+
+    WHITE = 0
+    YELLOW = 1
+
+
+N_LINE = len(LineClass)
+COLOUR_NAMES = tuple(c.name.lower() for c in Colour)  # extractor.classes and the world's paint use these names
+
+
+def check_colours(colours: tuple[str, ...], key: str) -> None:
+    """One-line error unless `colours` is a non-empty list of distinct COLOUR_NAMES."""
+    ok = len(colours) > 0 and len(set(colours)) == len(colours) and set(colours) <= set(COLOUR_NAMES)
+    require(ok, key, f"must be a non-empty list of {', '.join(COLOUR_NAMES)}, got {list(colours)}")
+
+
+def with_colour(line: np.ndarray, colour: np.ndarray | None) -> np.ndarray:
+    """Class codes matched within their colour too: LineClass + N_LINE x (1 + Colour) per point (colour None:
+    the plain LineClass codes, which match markings of either colour)."""
+    if colour is None:
+        return line
+    return (np.asarray(line, np.int8) + N_LINE * (1 + np.asarray(colour, np.int8))).astype(np.int8)
 
 
 @dataclass(frozen=True)
@@ -40,6 +66,7 @@ class MapStats:
     n_dropped: int
     pixels_kept: int
     pixels_dropped: int
+    yellow_width: float | None = None  # the yellow markings' width (None: the map has none)
 
 
 @dataclass
@@ -87,7 +114,8 @@ class LaneMap:
     mask: np.ndarray  # (H, W) uint8 0/255 kept markings
     classes: np.ndarray  # (H, W) int8: -1 no marking, else LineClass
     stats: MapStats
-    tables: dict[LineClass, NearestTable] = field(repr=False)
+    tables: dict[int, NearestTable] = field(repr=False)  # by class code: LineClass, or with_colour's codes
+    yellow: np.ndarray | None = None  # (H, W) bool kept yellow markings (None: the map has none)
 
     @classmethod
     def build(
@@ -97,28 +125,34 @@ class LaneMap:
         glare: np.ndarray | None = None,
         line_width_hint: float | None = None,
         clean: bool = True,
+        yellow: np.ndarray | None = None,
     ) -> LaneMap:
         """Clean and classify a 0/255 marking mask (the aerial extractor's) and build the tables.
 
         A fragment that touches suppressed glare may be a marking cut short by it: it is kept if its
-        width is a marking's, whatever its length. `clean=False` keeps every blob (the ablation)."""
+        width is a marking's, whatever its length. `clean=False` keeps every blob (the ablation). `yellow` (0/255,
+        the aerial extractor's yellow pixels): yellow components are cleaned by their own width and get their own
+        nearest tables (class codes `with_colour`)."""
         res = info.resolution
         labels, area, perim = component_shapes(marking_mask)
         width_px = 2.0 * area / perim  # a thin strip of length L, width W: area L W, perimeter ~ 2 L
         length_px = perim / 2.0
         real = np.arange(len(area)) > 0
+        is_yellow = np.zeros(len(area), bool)  # components most of whose pixels are yellow
+        if yellow is not None:
+            is_yellow = 2 * np.bincount(labels[(yellow > 0) & (marking_mask > 0)], minlength=len(area)) > area
+            is_yellow[0] = False
+        w_yellow = typical_width_px(area, perim, is_yellow)
         if line_width_hint is not None:
             w_mark = line_width_hint / res
         else:  # area-weighted median width of the elongated blobs: the paint dominates by area
-            cand = real & (length_px > 3 * width_px)
-            order = np.argsort(width_px[cand])
-            cum = np.cumsum(area[cand][order])
-            w_mark = float(width_px[cand][order][np.searchsorted(cum, cum[-1] / 2)]) if cand.any() else 1.0
+            w_mark = typical_width_px(area, perim, real & ~is_yellow) or w_yellow or 1.0
+        w_comp = np.where(is_yellow, w_yellow or w_mark, w_mark)  # each colour is cleaned by its own width
         cut = np.zeros(len(area), bool)
         if glare is not None and glare.any():
             near_glare = cv2.dilate(glare, np.ones((5, 5), np.uint8)) > 0
             cut[np.unique(labels[near_glare & (marking_mask > 0)])] = True
-        line_like = real & (width_px >= 0.5 * w_mark) & (width_px <= 2.0 * w_mark) & ((length_px >= 3.0 * w_mark) | cut)
+        line_like = real & (width_px >= 0.5 * w_comp) & (width_px <= 2.0 * w_comp) & ((length_px >= 3.0 * w_comp) | cut)
         if not clean:
             line_like = real.copy()
         split = _split_short_long(length_px[line_like & ~cut])
@@ -150,10 +184,21 @@ class LaneMap:
             n_dropped=int(real.sum() - line_like.sum()),
             pixels_kept=int((kept > 0).sum()),
             pixels_dropped=int((marking_mask > 0).sum() - (kept > 0).sum()),
+            yellow_width=None if w_yellow is None else w_yellow * res,
         )
         nu, nv = _normals(kept, max(1.0, w_mark))
-        tables = {c: cls._table(classes == c if c != LineClass.UNKNOWN else classes >= 0, info, nu, nv) for c in LineClass}
-        return cls(info, kept, classes, stats, tables)
+
+        def of_class(c: LineClass) -> np.ndarray:
+            return classes == c if c != LineClass.UNKNOWN else classes >= 0
+
+        tables: dict[int, NearestTable] = {c: cls._table(of_class(c), info, nu, nv) for c in LineClass}
+        kept_yellow = (is_yellow & (comp_class >= 0))[labels]
+        for colour, sel in ((Colour.WHITE, ~kept_yellow), (Colour.YELLOW, kept_yellow)):
+            for c in LineClass:  # a map without yellow: the colour codes read the plain tables
+                tables[c + N_LINE * (1 + colour)] = (
+                    cls._table(of_class(c) & sel, info, nu, nv) if kept_yellow.any() else tables[c]
+                )
+        return cls(info, kept, classes, stats, tables, kept_yellow if kept_yellow.any() else None)
 
     @staticmethod
     def _table(sel: np.ndarray, info: MapInfo, nu: np.ndarray, nv: np.ndarray) -> NearestTable:
@@ -171,7 +216,8 @@ class LaneMap:
 
     def nearest(self, pts: np.ndarray, cls: np.ndarray | LineClass) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(nearest marking world point Nx2, its line normal Nx2, inside-map mask) of Nx2 world points,
-        each matched only within its class (UNKNOWN: against every marking)."""
+        each matched only within its class (UNKNOWN: against every marking; a `with_colour` code: only markings of
+        that colour too)."""
         info = self.info
         u = np.floor((pts[:, 0] - info.origin[0]) / info.resolution).astype(np.int64)
         v = np.floor(info.height - (pts[:, 1] - info.origin[1]) / info.resolution).astype(np.int64)
@@ -183,7 +229,7 @@ class LaneMap:
         cls_arr = np.broadcast_to(np.asarray(cls, dtype=np.int8), (len(pts),))
         for c in np.unique(cls_arr):
             sel = cls_arr == c
-            t = self.tables[LineClass(int(c))]
+            t = self.tables[int(c)]
             lab = t.labels.reshape(-1).take(flat[sel])
             inside[sel] &= lab > 0
             q[sel] = t.world[lab]
@@ -201,4 +247,5 @@ class LaneMap:
             "map_components_dropped": s.n_dropped,
             "map_points_kept": s.pixels_kept,
             "map_points_dropped": s.pixels_dropped,
+            **({"map_yellow_width_m": s.yellow_width} if s.yellow_width is not None else {}),
         }

@@ -1,10 +1,10 @@
-"""Build the stages of one run from a config: recording, BEV + onboard extractor (with its
-scale), aerial features, localizer settings and success criteria. `app.run` and the
+"""Build the stages of one run from a config: recording, the knobs derived from its scale, BEV + onboard
+extractor (with its scale factor), aerial features, localizer settings and success criteria. `app.run` and the
 experiments share it, so a single-frame study sees exactly what a run sees."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
@@ -15,7 +15,7 @@ from lanebench.camera import BevSpec, BirdsEyeView
 from lanebench.config import compose, to_dataclass, validate
 from lanebench.datasets import load_dataset
 from lanebench.errors import ConfigError, LanebenchError, RecordingError, require
-from lanebench.features.aerial import AerialFeatures, AerialSettings, extract_aerial
+from lanebench.features.aerial import AerialFeatures, AerialSettings, estimate_marking_width, extract_aerial
 from lanebench.features.mount import MountModel
 from lanebench.features.onboard import OnboardExtractor, OnboardSettings, lane_spacing
 from lanebench.lanemap import LaneMap
@@ -31,6 +31,7 @@ from lanebench.localizers import (
 from lanebench.metrics import SuccessCriteria
 from lanebench.recording import MapInfo, Recording
 from lanebench.registration import make_backend
+from lanebench.scale import AUTO, TAPE, RoadScale, is_auto, resolve, road_scale
 
 
 @dataclass
@@ -44,6 +45,8 @@ class Pipeline:
     aerial: AerialFeatures
     settings: LocalizerSettings  # the paper localizer's (the configured one, or its defaults)
     criteria: SuccessCriteria
+    road_scale: RoadScale = TAPE  # what the auto knobs were derived from ...
+    derived: dict[str, float] = field(default_factory=dict)  # ... and the values they got (cfg holds them too)
 
     @property
     def map_resolution(self) -> float:
@@ -70,7 +73,9 @@ class Pipeline:
     def lanemap(self) -> LaneMap:
         """The whole map's cleaned, classified markings and nearest tables (built on first use)."""
         clean = self.cfg.localizer.get("clean_map", True) is not False
-        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, clean=clean)
+        given = self.cfg.extractor.get("marking_width")
+        hint = None if is_auto(given) else float(given)
+        return LaneMap.build(self.aerial.mask, self.recording.map_info, self.aerial.glare, hint, clean, self.aerial.yellow)
 
     def make_localizer(self) -> Localizer:
         """The localizer the config names (`localizer.name`)."""
@@ -102,7 +107,8 @@ class Pipeline:
     def localizer(self, backend: str | None = None, offsets: np.ndarray | None = None, **settings: Any) -> PaperLocalizer:
         """The paper's localizer on this map with the configured (or another named) backend; `settings`
         override LocalizerSettings fields and `offsets` (Kx3) replaces the initial-pose pattern."""
-        backend_cfg = self.cfg.backend if backend in (None, self.cfg.backend.name) else compose([f"backend={backend}"]).backend
+        other = backend not in (None, self.cfg.backend.name)
+        backend_cfg = resolve(compose([f"backend={backend}"]), self.road_scale)[0].backend if other else self.cfg.backend
         return PaperLocalizer(
             self.aerial.points,
             make_backend(backend_cfg, self.map_resolution),
@@ -145,28 +151,50 @@ def no_markings_error(map_bgr: np.ndarray, info: MapInfo, settings: AerialSettin
     )
 
 
+def marking_colours(cfg: DictConfig) -> tuple[str, ...]:
+    """The colours extracted (`extractor.classes`): auto is the paper's white for the paper localizer (faithful)
+    and white and yellow for the robust tracker, which matches each colour to its own."""
+    classes = cfg.extractor.get("classes", AUTO)
+    if is_auto(classes):
+        return ("white",) if str(cfg.localizer.get("name", "paper")) == "paper" else ("white", "yellow")
+    return tuple(str(c) for c in classes)
+
+
 def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
-    """Validate the config against the recording and build every stage (one-line errors on bad input)."""
+    """Validate the config against the recording and build every stage (one-line errors on bad input).
+
+    The knobs left `auto` are derived from the recording's scale first (lanebench.scale)."""
     validate(cfg)
     rec = load_dataset(cfg.dataset, progress=progress)
+    map_bgr, map_valid = rec.map_layers()
+    colours = marking_colours(cfg)
+
+    def marking_estimate(lane_width: float) -> float:
+        first, _ = resolve(cfg, RoadScale(lane_width, None, rec.map_info.resolution, rec.camera.mount.z, "", ""))
+        settings = replace(to_dataclass(AerialSettings, first.extractor.aerial, "extractor.aerial"), colours=colours)
+        return estimate_marking_width(map_bgr, map_valid, rec.map_info, lane_width, settings)
+
+    scale = road_scale(cfg, rec.lane_width, rec.map_info.resolution, rec.camera.mount.z, marking_estimate)
+    cfg, derived = resolve(cfg, scale)
+    validate(cfg)
     bev = BirdsEyeView(rec.camera, to_dataclass(BevSpec, cfg.bev, "bev"))
     require(bev.valid.mean() > 0.01, "bev", f"the BEV area sees almost no ground through {rec.root}/camera.yaml")
     onboard = to_dataclass(OnboardSettings, cfg.extractor.onboard, "extractor.onboard", ignore=("scale",))
+    onboard = replace(onboard, colours=colours)
     if cfg.localizer.get("polyfit") is False:  # the robust tracker keeps every marking blob (see conf/localizer/robust.yaml)
         onboard = replace(onboard, polyfit=replace(onboard.polyfit, enabled=False))
     extractor = OnboardExtractor(bev, onboard)
-    scale = cfg.extractor.onboard.scale
-    if scale == "auto":
+    factor = cfg.extractor.onboard.scale
+    if factor == "auto":
         lane_width = rec.lane_width or cfg.extractor.lane_width
         require(
             lane_width is not None, "extractor.lane_width", "scale=auto needs dataset.yaml lane_width or extractor.lane_width"
         )
-        scale = estimate_scale(rec, extractor, float(lane_width), int(cfg.extractor.scale_frames))
-    require(isinstance(scale, int | float) and scale > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {scale!r}")
-    extractor.settings = replace(onboard, scale=float(scale))
+        factor = estimate_scale(rec, extractor, float(lane_width), int(cfg.extractor.scale_frames))
+    require(isinstance(factor, int | float) and factor > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {factor!r}")
+    extractor.settings = replace(onboard, scale=float(factor))
 
-    map_bgr, map_valid = rec.map_layers()
-    aerial_settings = to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial")
+    aerial_settings = replace(to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"), colours=colours)
     aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings, map_valid)
     if len(aerial.points) == 0:
         raise no_markings_error(map_bgr, rec.map_info, aerial_settings)
@@ -176,4 +204,6 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     settings = to_dataclass(LocalizerSettings, cfg.localizer, "localizer", ignore=SHARED_KEYS) if paper else LocalizerSettings()
     criteria = to_dataclass(SuccessCriteria, cfg.metrics.success, "metrics.success")
     criteria.validate()
-    return Pipeline(cfg, rec, map_bgr, extractor, aerial, replace(settings, seed=int(cfg.seed)), criteria)
+    pipe = Pipeline(cfg, rec, map_bgr, extractor, aerial, replace(settings, seed=int(cfg.seed)), criteria)
+    pipe.road_scale, pipe.derived = scale, derived
+    return pipe

@@ -4,7 +4,7 @@
 # process; a later backend asking for a different `threads` is refused (use a new process).
 name: kiss_icp
 max_iterations: 50
-max_correspondence_distance: 0.05  # metres (as custom.yaml: a third of the line spacing of a 1:10 road)
+max_correspondence_distance: auto  # metres (as custom.yaml: lane_width / 6, tape 0.05)
 translation_tolerance: 1.0e-4      # metres; checked on every library step
 rotation_tolerance: 1.0e-4         # radians
 nearest: lookup    # index of the shared scoring (same as custom): lookup | kdtree

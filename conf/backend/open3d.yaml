@@ -3,7 +3,7 @@
 # process's CPU affinity (taskset) to restrict it. It reports no iteration count (logged as -1).
 name: open3d
 max_iterations: 50
-max_correspondence_distance: 0.05  # metres (as custom.yaml: a third of the line spacing of a 1:10 road)
+max_correspondence_distance: auto  # metres (as custom.yaml: lane_width / 6, tape 0.05)
 translation_tolerance: 1.0e-4      # metres; not an Open3D criterion: judges `converged` via the shared fixed-point check
 rotation_tolerance: 1.0e-4         # radians; idem
 nearest: lookup    # index of the shared scoring (same as custom): lookup | kdtree

@@ -1,7 +1,7 @@
 # small_gicp.align with a KdTree of the ROI built once per target, clouds embedded at z = 0.
 name: small_gicp
 max_iterations: 50
-max_correspondence_distance: 0.05  # metres (as custom.yaml: a third of the line spacing of a 1:10 road)
+max_correspondence_distance: auto  # metres (as custom.yaml: lane_width / 6, tape 0.05)
 translation_tolerance: 1.0e-4      # metres (small_gicp translation_epsilon)
 rotation_tolerance: 1.0e-4         # radians (small_gicp rotation_epsilon)
 nearest: lookup    # index of the shared scoring (same as custom): lookup | kdtree

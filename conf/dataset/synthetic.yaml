@@ -26,6 +26,7 @@ world:
   cable: null
   floor_bgr: null
   joint_spacing: null  # floor joints / tile seams (0: none)
+  floor_grain: null  # std (grey levels) of the floor's fine grain
   map_resolution: null  # metres per aerial-map pixel
   map_margin: null
   n_glare: 7

@@ -1,16 +1,16 @@
 # The paper's localizer: heading-oriented ROI around the prediction, K initial poses,
 # ICP from each, lowest NN RMSE kept, next prediction = this result (no motion model).
 name: paper
-roi_length: 4.0               # metres along the predicted heading (must exceed the view: see README)
+roi_length: auto              # metres along the predicted heading (must exceed the view: see README); tape: 4.0
 roi_width: ${.roi_length}     # metres across (square by default)
 roi_forward_offset: 0.0
 n_initial: 9
-spread_xy: 0.05               # metres between neighbouring initial poses (< half a dash period)
+spread_xy: auto               # metres between neighbouring initial poses (< half a dash period); tape: 0.05
 spread_yaw_deg: 5.0
 pattern: lattice              # lattice (deterministic) | random (seeded by `seed`)
 min_source_points: 30
 min_roi_points: 50
-max_nn_rmse: 0.25             # metres; a worse best fit keeps the prediction (flagged)
+max_nn_rmse: auto             # metres; a worse best fit keeps the prediction (flagged); tape: 0.25
 motion: none                  # none (paper) | odometry (compose odometry increments)
 skip_unknown: true            # onboard points landing in suppressed glare (no map evidence) are skipped
 init: recording               # recording (dataset.yaml initial_pose) | groundtruth

@@ -1,6 +1,7 @@
 # lanebench's robust tracker: motion prior with covariance, solid/dashed-aware likelihood field on the
 # whole map, per-frame camera pitch/roll, MAP selection over dash-period candidates, information-form
-# fusion, health monitor (ok | degenerate | lost). Distance thresholds come from the map and lane width.
+# fusion, health monitor (ok | degenerate | lost). Distance thresholds come from the map and lane width;
+# auto = from the recording's scale (lanebench/scale.py): the tape value x lane_width / 0.30 m (per metre: divided).
 name: robust
 clean_map: true               # the map keeps only line-shaped blobs (width near the marking width, elongated)
 polyfit: false                # keep every line-shaped marking blob: the paper's polynomial band (extractor.onboard.polyfit) drops dashes on tight bends
@@ -8,18 +9,18 @@ motion: auto                  # auto (odometry if the recording has it, else con
 odometry_noise:               # std per step (AMCL-style): grows with distance and turn driven
   trans_per_m: 0.05           # metres per metre driven
   rot_per_rad: 0.05           # radians per radian turned
-  rot_per_m: 0.02             # radians per metre driven
-  trans_per_s: 0.01           # metres per second, whatever the step
+  rot_per_m: auto             # radians per metre driven (tape: 0.02)
+  trans_per_s: auto           # metres per second, whatever the step (tape: 0.01)
   rot_per_s: 0.01             # radians per second
   start_speed: 1.0            # m/s (unused by odometry)
 velocity_noise:               # the same for constant velocity (repeats the last estimated motion)
   trans_per_m: 0.1
   rot_per_rad: 0.1
-  rot_per_m: 0.05
-  trans_per_s: 0.1            # m/s the speed may change between frames
+  rot_per_m: auto             # tape: 0.05
+  trans_per_s: auto           # m/s the speed may change between frames (tape: 0.1)
   rot_per_s: 0.5              # rad/s the turn rate may change between frames (entering a bend)
-  start_speed: 1.0            # m/s std of the unknown speed before two estimates exist
-init_sigma_xy: 0.03           # metres: how far the first pose may be off
+  start_speed: auto           # m/s std of the unknown speed before two estimates exist (tape: 1.0)
+init_sigma_xy: auto           # metres: how far the first pose may be off (tape: 0.03)
 init_sigma_yaw_deg: 3.0
 mount: estimated              # estimated (pitch and roll per frame, jointly with the pose) | fixed (camera.yaml)
 mount_sigma_deg: 2.0          # std of the camera's pitch / roll about camera.yaml

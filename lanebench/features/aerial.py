@@ -1,4 +1,4 @@
-"""Aerial-map lane features: glare suppression, white extraction, white-structure removal,
+"""Aerial-map lane features: glare suppression, white (and, when asked, yellow) extraction, white-structure removal,
 and the marking pixels as a world-metre point cloud (map.yaml conventions).
 
 Reflections are suppressed by measuring contrast against the local background (which
@@ -8,7 +8,7 @@ the map shows nothing, are masked out and reported.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -16,11 +16,14 @@ import numpy as np
 from lanebench.errors import require
 from lanebench.features.segment import (
     WhiteSegmentation,
+    component_shapes,
+    marking_masks,
     remove_small_clusters,
     remove_wide_strokes,
+    typical_width_px,
     voxel_downsample,
-    white_marking_mask,
 )
+from lanebench.lanemap import Colour, check_colours
 from lanebench.recording import MapInfo
 
 
@@ -34,9 +37,11 @@ class AerialSettings:
     glare_dilate: float = 0.02  # grow glare regions by this much before suppressing
     unknown_margin: float = 0.05  # grow them again into "unknown" regions that onboard points skip
     voxel: float = 0.0
+    colours: tuple[str, ...] = ("white",)  # marking colours extracted (extractor.classes)
 
     def validate(self) -> None:
         self.segmentation.validate("extractor.aerial")
+        check_colours(self.colours, "extractor.classes")
         require(0 < self.glare_level <= 255, "extractor.aerial.glare_level", "must be in (0, 255]")
         require(self.voxel >= 0, "extractor.aerial.voxel", "must be >= 0")
         require(self.unknown_margin >= 0, "extractor.aerial.unknown_margin", "must be >= 0")
@@ -68,6 +73,7 @@ class AerialFeatures:
     glare: np.ndarray
     points: np.ndarray
     unknown: UnknownRegions
+    yellow: np.ndarray | None = None  # 0/255 the yellow part of `mask` (None: white markings only were extracted)
 
 
 def glare_mask(background: np.ndarray, resolution: float, cfg: AerialSettings) -> np.ndarray:
@@ -88,7 +94,7 @@ def extract_aerial(map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, vali
     if valid is not None:  # the map's edge is no marking: keep markings one background disc away from it
         k = 2 * round(2 * cfg.segmentation.max_line_width / res) + 1
         inside = cv2.erode(valid.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
-    mask, background = white_marking_mask(map_bgr, inside, res, cfg.segmentation)
+    mask, yellow, background = _markings(map_bgr, inside, res, cfg)
     glare = glare_mask(background, res, cfg)
     if valid is not None:
         glare = np.where(valid, glare, 255).astype(np.uint8)
@@ -99,4 +105,37 @@ def extract_aerial(map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, vali
     pts = voxel_downsample(info.pixel_to_world(cols, rows), cfg.voxel)
     m = round(cfg.unknown_margin / res)
     unknown = cv2.dilate(glare, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))) if m > 0 else glare
-    return AerialFeatures(mask, glare, pts, UnknownRegions(unknown > 0, info))
+    yellow = None if yellow is None else cv2.bitwise_and(yellow, mask)
+    return AerialFeatures(mask, glare, pts, UnknownRegions(unknown > 0, info), yellow)
+
+
+def _markings(
+    bgr: np.ndarray, inside: np.ndarray, res: float, cfg: AerialSettings
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """(marking mask of the configured colours, its yellow part or None, local background)."""
+    white, yellow, background = marking_masks(
+        bgr, inside, res, cfg.segmentation, yellow=Colour.YELLOW.name.lower() in cfg.colours
+    )
+    mask = white if Colour.WHITE.name.lower() in cfg.colours else np.zeros_like(white)
+    return (mask if yellow is None else cv2.bitwise_or(mask, yellow)), yellow, background
+
+
+def estimate_marking_width(
+    map_bgr: np.ndarray, valid: np.ndarray | None, info: MapInfo, lane_width: float, cfg: AerialSettings
+) -> float:
+    """The map's widest marking (metres) before any width threshold is known: of the strokes up to half a lane wide,
+    the area-weighted median width of the elongated blobs, per colour, the widest colour's (LaneMap measures the
+    widths again on the final mask)."""
+    res = info.resolution
+    loose = replace(cfg, segmentation=replace(cfg.segmentation, max_line_width=lane_width / 2))
+    inside = np.ones(map_bgr.shape[:2], bool) if valid is None else valid
+    white, yellow, _ = marking_masks(map_bgr, inside, res, loose.segmentation, yellow=Colour.YELLOW.name.lower() in cfg.colours)
+    masks = [white] if Colour.WHITE.name.lower() in cfg.colours else []
+    widths = []
+    for mask in [*masks, *([] if yellow is None else [yellow])]:
+        _, area, perimeter = component_shapes(remove_wide_strokes(mask, loose.segmentation.max_line_width / res))
+        big = (np.arange(len(area)) > 0) & (area * res**2 >= cfg.segmentation.min_cluster_area)
+        w = typical_width_px(area, perimeter, big)
+        widths += [] if w is None else [w * res]
+    require(bool(widths), "extractor.marking_width", f"no line-shaped marking in {info.image}; give the marking width")
+    return max(widths)

@@ -1,4 +1,4 @@
-"""Onboard lane features, as in the paper: BEV, ground ROI, white segmentation, small-cluster
+"""Onboard lane features, as in the paper: BEV, ground ROI, white (and, when asked, yellow) segmentation, small-cluster
 removal, second-order polynomial fits with pixels outside the fitted bands removed, and the
 surviving pixels as a 2-D point cloud in vehicle metres.
 """
@@ -15,11 +15,12 @@ from lanebench.camera import BirdsEyeView
 from lanebench.errors import require
 from lanebench.features.segment import (
     WhiteSegmentation,
+    grid_downsample,
+    marking_masks,
     remove_small_clusters,
     remove_wide_strokes,
-    voxel_downsample,
-    white_marking_mask,
 )
+from lanebench.lanemap import Colour, check_colours
 
 
 @dataclass(frozen=True)
@@ -44,9 +45,11 @@ class OnboardSettings:
     roi_erode_px: int = 3  # shrink the valid ground area to drop warp borders
     voxel: float = 0.0  # metres; 0 keeps every pixel
     scale: float = 1.0  # multiplies vehicle-frame coordinates (lane-width consistency)
+    colours: tuple[str, ...] = ("white",)  # marking colours extracted (extractor.classes)
 
     def validate(self) -> None:
         self.segmentation.validate("extractor.onboard")
+        check_colours(self.colours, "extractor.classes")
         require(self.voxel >= 0, "extractor.onboard.voxel", "must be >= 0")
         require(self.scale > 0, "extractor.onboard.scale", f"must be > 0, got {self.scale}")
         require(self.polyfit.n_windows >= 1, "extractor.onboard.polyfit.n_windows", "must be >= 1")
@@ -73,6 +76,7 @@ class OnboardFeatures:
     points: np.ndarray
     time_bev_s: float
     time_extract_s: float
+    colours: np.ndarray | None = None  # per point Colour (int8); None: white markings only were extracted
 
 
 def _peaks(hist: np.ndarray, min_sep: int, min_count: float, max_n: int) -> list[int]:
@@ -168,11 +172,15 @@ class OnboardExtractor:
         bev = self.bev.warp(image_bgr)
         t1 = time.perf_counter()
         res = self.bev.spec.resolution
-        mask, _ = white_marking_mask(bev, self._roi, res, s.segmentation)
+        white, yellow, _ = marking_masks(bev, self._roi, res, s.segmentation, yellow=Colour.YELLOW.name.lower() in s.colours)
+        mask = white if Colour.WHITE.name.lower() in s.colours else np.zeros_like(white)
+        if yellow is not None:
+            mask = cv2.bitwise_or(mask, yellow)
         mask = remove_wide_strokes(mask, s.segmentation.max_line_width / res)
         mask = remove_small_clusters(mask, int(s.segmentation.min_cluster_area / res**2))
         rr, cc = np.nonzero(mask)
         xy = self._xy[rr, cc]
+        colours = None if yellow is None else np.where(yellow[rr, cc] > 0, Colour.YELLOW, Colour.WHITE).astype(np.int8)
         fits: list[LaneFit] = []
         if s.polyfit.enabled and len(xy):
             spec = self.bev.spec
@@ -182,9 +190,10 @@ class OnboardExtractor:
                 keep = keep_components(blobs[rr, cc], keep_near_fits(xy[:, 0], xy[:, 1], fits, s.polyfit.band))
                 mask[rr[~keep], cc[~keep]] = 0
                 xy = xy[keep]
-        pts = voxel_downsample(xy, s.voxel) * s.scale
+                colours = None if colours is None else colours[keep]
+        pts, labels = grid_downsample(xy, np.zeros(len(xy), np.int8) if colours is None else colours, s.voxel)
         t2 = time.perf_counter()
-        return OnboardFeatures(bev, mask, fits, pts, t1 - t0, t2 - t1)
+        return OnboardFeatures(bev, mask, fits, pts * s.scale, t1 - t0, t2 - t1, None if colours is None else labels)
 
 
 def lane_spacing(fits: list[LaneFit], x: float) -> float | None:

@@ -1,6 +1,7 @@
-"""White-marking segmentation shared by the onboard and aerial extractors.
+"""Marking segmentation shared by the onboard and aerial extractors: white and yellow strokes.
 
-Markings are thin, bright and unsaturated. The local background of every pixel is the
+Markings are thin and bright; white ones are unsaturated, yellow ones saturated and of yellow hue.
+The local background of every pixel is the
 morphological opening of the brightness with a disc wider than any marking (thin bright
 strokes vanish from it; floor gradients, glare and wide white objects stay). A marking pixel
 is brighter than (1 + contrast_threshold) times its local background: a ratio, so the test
@@ -25,9 +26,14 @@ class WhiteSegmentation:
     contrast_threshold: float = 0.25  # a marking is this much brighter than its local background
     max_saturation: float = 0.35  # HSV saturation 0..1; white is unsaturated
     min_cluster_area: float = 0.0005  # m²; smaller connected blobs are noise
+    yellow_hue_deg: tuple[float, float] = (35.0, 70.0)  # HSV hue range of yellow paint and tape (degrees)
+    min_yellow_saturation: float = 0.35  # HSV saturation 0..1 a yellow marking has at least
 
     def validate(self, prefix: str) -> None:
         require(self.max_line_width > 0, f"{prefix}.max_line_width", "must be > 0")
+        lo, hi = self.yellow_hue_deg
+        require(0 <= lo < hi <= 360, f"{prefix}.yellow_hue_deg", f"needs 0 <= low < high <= 360, got {[lo, hi]}")
+        require(0 < self.min_yellow_saturation <= 1, f"{prefix}.min_yellow_saturation", "must be in (0, 1]")
         require(self.contrast_threshold > 0, f"{prefix}.contrast_threshold", "must be > 0")
         require(0 < self.max_saturation <= 1, f"{prefix}.max_saturation", "must be in (0, 1]")
         require(self.min_cluster_area >= 0, f"{prefix}.min_cluster_area", "must be >= 0")
@@ -50,13 +56,29 @@ def white_marking_mask(
     bgr: np.ndarray, valid: np.ndarray, resolution: float, cfg: WhiteSegmentation
 ) -> tuple[np.ndarray, np.ndarray]:
     """(mask uint8 0/255 of thin white strokes inside `valid`, local background brightness)."""
+    white, _, background = marking_masks(bgr, valid, resolution, cfg, yellow=False)
+    return white, background
+
+
+def marking_masks(
+    bgr: np.ndarray, valid: np.ndarray, resolution: float, cfg: WhiteSegmentation, *, yellow: bool
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """(white mask, yellow mask or None when not asked for, local background brightness): both colours pass the
+    same contrast test against the local background; white is unsaturated, yellow saturated and of yellow hue."""
     value, vmin = brightness_and_saturation(bgr)
     background = local_background(value, resolution, cfg.max_line_width)
     v = value.astype(np.float32)
     bright = v > np.float32(1.0 + cfg.contrast_threshold) * np.maximum(background, 8).astype(np.float32)
-    unsaturated = (v - vmin) < np.float32(cfg.max_saturation) * np.maximum(v, 1.0)  # HSV saturation test
-    mask = bright & unsaturated & valid
-    return mask.astype(np.uint8) * 255, background
+    bright &= valid
+    chroma = v - vmin
+    unsaturated = chroma < np.float32(cfg.max_saturation) * np.maximum(v, 1.0)  # HSV saturation test
+    white = (bright & unsaturated).astype(np.uint8) * 255
+    if not yellow:
+        return white, None, background
+    hue = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)[..., 0].astype(np.float32) * 2.0  # OpenCV's 8-bit hue is degrees / 2
+    lo, hi = cfg.yellow_hue_deg
+    is_yellow = bright & (chroma >= np.float32(cfg.min_yellow_saturation) * np.maximum(v, 1.0)) & (hue >= lo) & (hue <= hi)
+    return white, is_yellow.astype(np.uint8) * 255, background
 
 
 def remove_small_clusters(mask: np.ndarray, min_area_px: int) -> np.ndarray:
@@ -87,18 +109,30 @@ def voxel_downsample(pts: np.ndarray, voxel: float) -> np.ndarray:
 
 
 def component_shapes(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(labels, area px, outer perimeter px) of the 8-connected blobs of a 0/255 mask (index 0 = background).
+    """(labels, area px, perimeter px: outer and hole boundaries) of the 8-connected blobs of a 0/255 mask (index 0 = background).
 
     A thin strip of length L and width W has area L W and perimeter about 2 L: width 2 area / perimeter
     and length perimeter / 2 hold for curved strips too, where bounding boxes and moments do not.
     """
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     perimeter = np.zeros(n)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)  # holes too: a closed ring has two sides
     for c in contours:
         x, y = c[0, 0]
         perimeter[labels[y, x]] += cv2.arcLength(c, True)
     return labels, stats[:, cv2.CC_STAT_AREA].astype(np.float64), np.maximum(perimeter, 1.0)
+
+
+def typical_width_px(area: np.ndarray, perimeter: np.ndarray, sel: np.ndarray) -> float | None:
+    """Area-weighted median width (px) of the elongated blobs among `sel` (component_shapes' area and perimeter):
+    the paint dominates by area, speckle and fragments do not move it. None when no blob is elongated."""
+    width = 2.0 * area / perimeter
+    cand = sel & (perimeter / 2.0 > 3 * width)
+    if not cand.any():
+        return None
+    order = np.argsort(width[cand])
+    cum = np.cumsum(area[cand][order])
+    return float(width[cand][order][np.searchsorted(cum, cum[-1] / 2)])
 
 
 def grid_downsample(pts: np.ndarray, labels: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from lanebench.features.mount import MountModel, mount_observable
 from lanebench.features.onboard import OnboardExtractor
 from lanebench.features.segment import grid_downsample
 from lanebench.geometry import compose, transform_points, wrap_angle
-from lanebench.lanemap import LaneMap, LineClass
+from lanebench.lanemap import LaneMap, LineClass, with_colour
 from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate
 from lanebench.registration.field import FieldFit, FieldRegistration, FieldSettings, Prior
@@ -137,6 +137,7 @@ class RobustLocalizer:
             return pts, np.zeros(0, np.int8), 0
         if self.settings.class_aware:
             cls = classify_pixels(feats.mask, self._edge, self.extractor.bev.spec.resolution, self.lanemap.stats.dash_length)
+            cls = with_colour(cls, feats.colours)  # yellow matches yellow, white white (when both were extracted)
         else:
             cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
         pts, cls = grid_downsample(pts, cls, self.cell)

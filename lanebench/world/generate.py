@@ -44,6 +44,7 @@ _LATER_FIELDS: dict[str, Any] = {
     "centre_colour": "white",
     "floor_bgr": (108.0, 118.0, 128.0),
     "joint_spacing": 2.4,
+    "floor_grain": 7.0,
 }
 TRUTH_DIR = "truth"
 
@@ -72,6 +73,7 @@ class SyntheticConfig:
     pipe: bool = True
     cable: bool = True
     floor_bgr: tuple[float, ...] = (108.0, 118.0, 128.0)  # the bare floor's colour
+    floor_grain: float = 7.0  # std (grey levels) of the floor's fine grain
     joint_spacing: float = 2.4  # metres between floor joints / tile seams (0 = none)
     # aerial map
     map_resolution: float = 0.005  # metres per map pixel
@@ -172,13 +174,19 @@ class SyntheticConfig:
     def road(self) -> RoadSpec:
         """Road cross-section and paint pattern."""
         return RoadSpec(
-            self.lane_width, self.line_width, self.dash_length, self.gap_length, self.dash_drop, self.centre_width, self.centre_colour
+            self.lane_width,
+            self.line_width,
+            self.dash_length,
+            self.gap_length,
+            self.dash_drop,
+            self.centre_width,
+            self.centre_colour,
         )
 
     def world_spec(self) -> WorldSpec:
         """Everything that defines the physical world."""
         clutter = ClutterSpec(n_boxes=self.n_boxes, wall_strip=self.wall_strip, pipe=self.pipe, cable=self.cable)
-        floor = FloorStyle(base_bgr=tuple(self.floor_bgr), joint_spacing=self.joint_spacing)  # type: ignore[arg-type]
+        floor = FloorStyle(base_bgr=tuple(self.floor_bgr), grain=self.floor_grain, joint_spacing=self.joint_spacing)  # type: ignore[arg-type]
         return WorldSpec(
             self.track, self.road(), floor, clutter, self.ground_resolution, self.room_margin, self.seed, self.track_scale
         )

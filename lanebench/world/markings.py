@@ -11,10 +11,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from lanebench.lanemap import COLOUR_NAMES as MARKING_COLOURS
 from lanebench.world.track import Centreline
-
-
-MARKING_COLOURS = ("white", "yellow")
 
 
 class MarkingKind(IntEnum):

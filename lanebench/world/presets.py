@@ -33,6 +33,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "room_margin": 1.4,
         "floor_bgr": [108.0, 118.0, 128.0],
         "joint_spacing": 2.4,
+        "floor_grain": 7.0,
         "n_boxes": 4,
         "wall_strip": True,
         "pipe": True,
@@ -59,8 +60,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "gap_length": 0.025,
         "ground_resolution": 0.0025,
         "room_margin": 1.0,
-        "floor_bgr": [38.0, 38.0, 40.0],  # black foam tiles
+        "floor_bgr": [58.0, 58.0, 62.0],  # black foam tiles, as a camera sees them (dark grey)
         "joint_spacing": DUCKIETOWN_TILE,  # the seams between tiles
+        "floor_grain": 3.5,  # the tape floor's grain in proportion to the brightness: smooth foam
         "n_boxes": 4,  # buildings beside the road
         "wall_strip": False,
         "pipe": False,
@@ -89,6 +91,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "room_margin": 12.0,  # buildings around the road
         "floor_bgr": [72.0, 74.0, 78.0],  # asphalt
         "joint_spacing": 0.0,
+        "floor_grain": 7.0,
         "n_boxes": 0,
         "wall_strip": False,
         "pipe": False,

@@ -95,7 +95,9 @@ def build_world(spec: WorldSpec) -> World:
     room_bounds = track.bounds(spec.road.half_width + spec.room_margin)
     grid = Grid.covering(room_bounds, spec.ground_resolution, multiple=2 ** (MIP_LEVELS - 1))
     with ThreadPoolExecutor(1, thread_name_prefix="lanebench-world") as pool:
-        room = pool.submit(make_room, room_bounds, rng_for(spec.seed, "walls"), ROOM_HEIGHT * spec.track_scale, WALL_TEXEL * spec.track_scale)
+        room = pool.submit(
+            make_room, room_bounds, rng_for(spec.seed, "walls"), ROOM_HEIGHT * spec.track_scale, WALL_TEXEL * spec.track_scale
+        )
         tape = pool.submit(tape_layer, grid, markings, spec.floor, rng_for(spec.seed, "tape"))
         floor = paint_floor(grid, spec.floor, rng_for(spec.seed, "floor"))
         _wall_dirt(grid, room_bounds, floor)
