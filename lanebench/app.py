@@ -25,7 +25,7 @@ from lanebench.localizers import Estimate, FrameInput
 from lanebench.metrics import SuccessCriteria, frame_errors, mount_errors, summarize
 from lanebench.pipeline import build_pipeline
 from lanebench.recording import Recording, Trajectory, write_tum
-from lanebench.scale import format_derived
+from lanebench.scale import KNOBS, format_derived
 
 
 @dataclass
@@ -137,7 +137,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     out_dir.mkdir(parents=True, exist_ok=True)
     pipe = build_pipeline(cfg, progress=bool(cfg.logging.progress))
     rec, extractor, aerial, criteria, scale = pipe.recording, pipe.extractor, pipe.aerial, pipe.criteria, pipe.scale
-    if pipe.derived:
+    if any(v != k.tape for k in KNOBS if (v := pipe.derived.get(k.key)) is not None):  # only a scale other than the tape's
         print(format_derived(pipe.road_scale, pipe.derived), flush=True)
     n_frames = len(rec) if cfg.dataset.max_frames is None else min(len(rec), int(cfg.dataset.max_frames))
     require(n_frames >= 1, "dataset.max_frames", "must be >= 1")

@@ -136,6 +136,18 @@ def resolve(cfg: DictConfig, scale: RoadScale) -> tuple[DictConfig, dict[str, fl
     return out, derived
 
 
+def at_tape_scale(node: Any, group: str) -> dict[str, Any]:
+    """A config group's mapping with its auto knobs at their tape values, for a stage built from the config
+    alone (build_pipeline resolves them from the recording before any stage sees them)."""
+    values = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node)
+    assert isinstance(values, dict)
+    for knob in KNOBS:
+        prefix, _, key = knob.key.rpartition(".")
+        if prefix == group and key in values and is_auto(values[key]):
+            values[key] = knob.value(TAPE)
+    return values
+
+
 def road_scale(
     cfg: DictConfig,
     lane_width: float | None,

@@ -59,7 +59,7 @@ def _pixel(info: MapInfo, xy: np.ndarray) -> tuple[int, int]:
 # ---------------------------------------------------------------- layouts and markings
 
 
-@pytest.mark.parametrize("name", TRACK_NAMES)
+@pytest.mark.parametrize("name", [n for n in TRACK_NAMES if not n.startswith("tiles")])  # tile loops: Duckietown-sized
 def test_layout_is_a_closed_counter_clockwise_loop_sized_for_a_room(name: str) -> None:
     c = make_track(name)
     assert np.allclose(np.diff(c.s), c.spacing)

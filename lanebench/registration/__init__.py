@@ -51,8 +51,12 @@ def _threads(cfg: Any) -> int:
 def make_backend(cfg: Any, map_resolution: float) -> Registration:
     """Backend from a config mapping with `name`, ICP settings and backend-specific keys.
 
-    `map_resolution` (metres per map pixel) is the default raster cell of lookup indices.
+    `map_resolution` (metres per map pixel) is the default raster cell of lookup indices; knobs still `auto`
+    (a config not resolved against a recording) take their tape values.
     """
+    from lanebench.scale import at_tape_scale
+
+    cfg = at_tape_scale(cfg, "backend")
     name = str(_req(cfg, "name"))
     require(name in BACKENDS, "backend.name", f"unknown backend {name!r} (available: {', '.join(BACKENDS)})")
     settings = IcpSettings(
