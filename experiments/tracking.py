@@ -39,6 +39,7 @@ from common import (
 from matplotlib.collections import LineCollection
 
 from lanebench.config import compose
+from lanebench.datasets import synthetic_config
 from lanebench.features.segment import voxel_downsample
 from lanebench.pipeline import build_pipeline
 
@@ -154,7 +155,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     tracks = args.tracks or (["oval"] if args.smoke else list(TRACKS))
     runs = runs_dir(args, "tracking", Path("outputs/experiments/paper_baseline"))
     extra, tag = (list(SMOKE_WORLD), "-smoke") if args.smoke else ([], "")
-    world = compose().dataset.world
+    world = synthetic_config(compose().dataset.world)
     lane_width, dash_period = float(world.lane_width), float(world.dash_length + world.gap_length)
     rows, out = [], Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -30,7 +30,7 @@ class RoadScale:
     """What sets a recording's scale, and where each number came from."""
 
     lane_width: float
-    marking_width: float | None  # None: not needed (no knob that uses it is auto) and not given
+    marking_width: float | None  # None: not needed (no knob that uses it is auto), not given, or implausible
     map_resolution: float
     camera_height: float  # camera.yaml's mount z
     lane_source: str  # dataset.yaml | extractor.lane_width | tape (assumed: the recording gives none)
@@ -169,6 +169,10 @@ def road_scale(
         marking, marking_source = float(cfg.extractor.marking_width), "extractor.marking_width"
     elif needs_marking_width(cfg):
         marking, marking_source = float(marking_estimate(lane)), "map"
+        # under two map pixels the paint is not resolved (area / perimeter cannot measure it), and no paint is a third
+        # of a lane wide: either way the estimate is no measurement (a map.yaml resolution off is reported later)
+        if not 2 * map_resolution <= marking < lane / 3:
+            marking, marking_source = None, "map (implausible, ignored)"
     return RoadScale(lane, marking, float(map_resolution), float(camera_height), source, marking_source)
 
 

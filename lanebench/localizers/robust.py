@@ -137,7 +137,8 @@ class RobustLocalizer:
             return pts, np.zeros(0, np.int8), 0
         if self.settings.class_aware:
             cls = classify_pixels(feats.mask, self._edge, self.extractor.bev.spec.resolution, self.lanemap.stats.dash_length)
-            cls = with_colour(cls, feats.colours)  # yellow matches yellow, white white (when both were extracted)
+            if self.lanemap.yellow is not None:  # yellow matches yellow, white white
+                cls = with_colour(cls, feats.colours)
         else:
             cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
         pts, cls = grid_downsample(pts, cls, self.cell)
