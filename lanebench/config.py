@@ -192,7 +192,6 @@ class ExtractorSettings:
     lane_width: float | None = None
     marking_width: float | str | None = None  # metres, or auto / null: measured on the map when a knob needs it
     classes: tuple[str, ...] | str = "auto"  # marking colours: auto (paper: white; robust: white and yellow) or a list
-    noise_contrast: float | str = "auto"  # auto (paper: 0, off; robust: 3) or a number (segmentation.noise_contrast)
     scale_frames: int = 10
     scale: float | str = 1.0  # extractor.onboard.scale: a factor or 'auto'
 
@@ -203,10 +202,6 @@ class ExtractorSettings:
             mw in (None, "auto") or (isinstance(mw, float) and mw > 0),
             "extractor.marking_width",
             f"must be > 0 or auto, got {mw!r}",
-        )
-        nc = self.noise_contrast
-        require(
-            nc == "auto" or (isinstance(nc, float) and nc >= 0), "extractor.noise_contrast", f"must be >= 0 or auto, got {nc!r}"
         )
         if isinstance(self.classes, str):
             require(self.classes == "auto", "extractor.classes", f"must be auto or a list of colours, got {self.classes!r}")

@@ -160,19 +160,6 @@ def marking_colours(cfg: DictConfig) -> tuple[str, ...]:
     return tuple(str(c) for c in classes)
 
 
-ROBUST_NOISE_CONTRAST = 3.0  # markings stand at least 3x the median floor pixel above their background (see below)
-
-
-def noise_contrast(cfg: DictConfig) -> float:
-    """`extractor.noise_contrast`: auto is off for the paper localizer (its ratio test alone, faithful) and 3 for the
-    robust tracker: on the built-in floors marking pixels stand 3.3-41x the median floor pixel above their local
-    background (0.1 percentile), the noise a near-black floor lets through the ratio test 2-2.8x."""
-    value = cfg.extractor.get("noise_contrast", AUTO)
-    if is_auto(value):
-        return 0.0 if str(cfg.localizer.get("name", "paper")) == "paper" else ROBUST_NOISE_CONTRAST
-    return float(value)
-
-
 def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     """Validate the config against the recording and build every stage (one-line errors on bad input).
 
@@ -193,8 +180,7 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     bev = BirdsEyeView(rec.camera, to_dataclass(BevSpec, cfg.bev, "bev"))
     require(bev.valid.mean() > 0.01, "bev", f"the BEV area sees almost no ground through {rec.root}/camera.yaml")
     onboard = to_dataclass(OnboardSettings, cfg.extractor.onboard, "extractor.onboard", ignore=("scale",))
-    noise = noise_contrast(cfg)
-    onboard = replace(onboard, colours=colours, segmentation=replace(onboard.segmentation, noise_contrast=noise))
+    onboard = replace(onboard, colours=colours)
     if cfg.localizer.get("polyfit") is False:  # the robust tracker keeps every marking blob (see conf/localizer/robust.yaml)
         onboard = replace(onboard, polyfit=replace(onboard.polyfit, enabled=False))
     extractor = OnboardExtractor(bev, onboard)
@@ -209,7 +195,6 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     extractor.settings = replace(onboard, scale=float(factor))
 
     aerial_settings = replace(to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"), colours=colours)
-    aerial_settings = replace(aerial_settings, segmentation=replace(aerial_settings.segmentation, noise_contrast=noise))
     aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings, map_valid)
     if len(aerial.points) == 0:
         raise no_markings_error(map_bgr, rec.map_info, aerial_settings)

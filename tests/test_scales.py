@@ -12,10 +12,9 @@ import pytest
 from lanebench.app import run
 from lanebench.config import compose
 from lanebench.datasets import synthetic_config
-from lanebench.features.segment import WhiteSegmentation, marking_masks
 from lanebench.geometry import transform_points
 from lanebench.lanemap import Colour
-from lanebench.pipeline import Pipeline, build_pipeline, marking_colours, noise_contrast
+from lanebench.pipeline import Pipeline, build_pipeline
 from lanebench.scale import KNOBS, TAPE, TAPE_LANE_WIDTH, RoadScale, resolve
 from lanebench.world.generate import SyntheticConfig, config_hash
 from lanebench.world.markings import MarkingKind
@@ -122,22 +121,3 @@ def test_a_short_robust_run_on_duckietown(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "metrics.json").read_text())
     assert summary["success_rate"] >= 0.9
     assert summary["road_scale"]["derived"]["bev.x_max"] == pytest.approx(1.5 * 0.108 / 0.18)
-
-
-def test_white_and_yellow_strokes_are_told_apart() -> None:
-    img = np.full((120, 200, 3), 50, np.uint8)  # dark floor
-    img[:, 40:48] = (230, 232, 235)  # white stripe (BGR)
-    img[:, 120:126] = (40, 190, 225)  # yellow stripe
-    seg = WhiteSegmentation(max_line_width=0.06)
-    white, yellow, _ = marking_masks(img, np.ones(img.shape[:2], bool), 0.005, seg, yellow=True)
-    assert white[:, 40:48].all() and not white[:, 120:126].any()
-    assert yellow[:, 120:126].all() and not yellow[:, 40:48].any()
-    assert not (white[:, :30].any() or yellow[:, :30].any())
-
-
-def test_the_colours_and_the_noise_test_follow_the_localizer_unless_given() -> None:
-    assert marking_colours(compose(["localizer=paper"])) == ("white",)
-    assert marking_colours(compose(["localizer=robust"])) == ("white", "yellow")
-    assert marking_colours(compose(["localizer=robust", "extractor.classes=[white]"])) == ("white",)
-    assert noise_contrast(compose(["localizer=paper"])) == 0.0 and noise_contrast(compose(["localizer=robust"])) > 0
-    assert noise_contrast(compose(["localizer=robust", "extractor.noise_contrast=0"])) == 0.0

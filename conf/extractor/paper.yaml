@@ -3,7 +3,6 @@
 lane_width: null   # metres between adjacent marking centres, if dataset.yaml has none
 marking_width: auto  # metres; auto = measured on the map (when a knob needs it)
 classes: auto      # marking colours: auto (paper: [white], robust: [white, yellow]) | [white] | [white, yellow]
-noise_contrast: auto  # markings stand this many times the median floor pixel above their background: auto (paper: 0 = off, robust: 3)
 scale_frames: 10   # frames used by onboard.scale=auto
 onboard:
   scale: 1.0       # vehicle-frame scale factor for lane-width consistency, or 'auto'

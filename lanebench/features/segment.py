@@ -28,15 +28,12 @@ class WhiteSegmentation:
     min_cluster_area: float = 0.0005  # m²; smaller connected blobs are noise
     yellow_hue_deg: tuple[float, float] = (35.0, 70.0)  # HSV hue range of yellow paint and tape (degrees)
     min_yellow_saturation: float = 0.35  # HSV saturation 0..1 a yellow marking has at least
-    noise_contrast: float = 0.0  # a marking also stands this many times more above its background than the median
-    # pixel of the valid area does (the floor's own texture and the sensor's noise, measured per image); 0 = off
 
     def validate(self, prefix: str) -> None:
         require(self.max_line_width > 0, f"{prefix}.max_line_width", "must be > 0")
         lo, hi = self.yellow_hue_deg
         require(0 <= lo < hi <= 360, f"{prefix}.yellow_hue_deg", f"needs 0 <= low < high <= 360, got {[lo, hi]}")
         require(0 < self.min_yellow_saturation <= 1, f"{prefix}.min_yellow_saturation", "must be in (0, 1]")
-        require(self.noise_contrast >= 0, f"{prefix}.noise_contrast", f"must be >= 0, got {self.noise_contrast}")
         require(self.contrast_threshold > 0, f"{prefix}.contrast_threshold", "must be > 0")
         require(0 < self.max_saturation <= 1, f"{prefix}.max_saturation", "must be in (0, 1]")
         require(self.min_cluster_area >= 0, f"{prefix}.min_cluster_area", "must be >= 0")
@@ -73,9 +70,6 @@ def marking_masks(
     v = value.astype(np.float32)
     bright = v > np.float32(1.0 + cfg.contrast_threshold) * np.maximum(background, 8).astype(np.float32)
     bright &= valid
-    if cfg.noise_contrast > 0 and valid.any():  # on a dark floor the ratio test alone passes the floor's own noise
-        above = v - background.astype(np.float32)
-        bright &= above > np.float32(cfg.noise_contrast) * max(float(np.median(above[valid])), 1.0)
     chroma = v - vmin
     unsaturated = chroma < np.float32(cfg.max_saturation) * np.maximum(v, 1.0)  # HSV saturation test
     white = (bright & unsaturated).astype(np.uint8) * 255
