@@ -194,9 +194,16 @@ class LaneMap:
         tables: dict[int, NearestTable] = {c: cls._table(of_class(c), info, nu, nv) for c in LineClass}
         kept_yellow = (is_yellow & (comp_class >= 0))[labels]
         for colour, sel in ((Colour.WHITE, ~kept_yellow), (Colour.YELLOW, kept_yellow)):
-            for c in LineClass:  # a map without yellow: the colour codes read the plain tables
+            if not kept_yellow.any():  # a map without yellow: the colour codes read the plain tables
+                tables.update({c + N_LINE * (1 + colour): tables[c] for c in LineClass})
+                continue
+            anything = cls._table(of_class(LineClass.UNKNOWN) & sel, info, nu, nv)
+            for c in LineClass:
+                # a line class this colour never has on the map (Duckietown's yellow is only dashed) tells nothing:
+                # such points match every marking of their colour (merged dashes read as solid onboard, for one)
+                present = c == LineClass.UNKNOWN or bool((of_class(c) & sel).any())
                 tables[c + N_LINE * (1 + colour)] = (
-                    cls._table(of_class(c) & sel, info, nu, nv) if kept_yellow.any() else tables[c]
+                    cls._table(of_class(c) & sel, info, nu, nv) if present and c != LineClass.UNKNOWN else anything
                 )
         return cls(info, kept, classes, stats, tables, kept_yellow if kept_yellow.any() else None)
 

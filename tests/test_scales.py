@@ -12,9 +12,10 @@ import pytest
 from lanebench.app import run
 from lanebench.config import compose
 from lanebench.datasets import synthetic_config
+from lanebench.features.segment import WhiteSegmentation, marking_masks
 from lanebench.geometry import transform_points
-from lanebench.lanemap import Colour
-from lanebench.pipeline import Pipeline, build_pipeline
+from lanebench.lanemap import Colour, LineClass, with_colour
+from lanebench.pipeline import Pipeline, build_pipeline, marking_colours
 from lanebench.scale import KNOBS, TAPE, TAPE_LANE_WIDTH, RoadScale, resolve
 from lanebench.world.generate import SyntheticConfig, config_hash
 from lanebench.world.markings import MarkingKind
@@ -121,3 +122,30 @@ def test_a_short_robust_run_on_duckietown(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "metrics.json").read_text())
     assert summary["success_rate"] >= 0.9
     assert summary["road_scale"]["derived"]["bev.x_max"] == pytest.approx(1.5 * 0.108 / 0.18)
+
+
+def test_white_and_yellow_strokes_are_told_apart() -> None:
+    img = np.full((120, 200, 3), 50, np.uint8)  # dark floor
+    img[:, 40:48] = (230, 232, 235)  # white stripe (BGR)
+    img[:, 120:126] = (40, 190, 225)  # yellow stripe
+    white, yellow, _ = marking_masks(
+        img, np.ones(img.shape[:2], bool), 0.005, WhiteSegmentation(max_line_width=0.06), yellow=True
+    )
+    assert white[:, 40:48].all() and not white[:, 120:126].any()
+    assert yellow is not None and yellow[:, 120:126].all() and not yellow[:, 40:48].any()
+    assert not (white[:, :30].any() or yellow[:, :30].any())
+
+
+def test_the_colours_follow_the_localizer_unless_given() -> None:
+    assert marking_colours(compose(["localizer=paper"])) == ("white",)
+    assert marking_colours(compose(["localizer=robust"])) == ("white", "yellow")
+    assert marking_colours(compose(["localizer=robust", "extractor.classes=[white]"])) == ("white",)
+
+
+def test_a_line_class_a_colour_lacks_matches_every_marking_of_that_colour(duckietown: Pipeline) -> None:
+    lanemap = duckietown.lanemap
+    yellow = np.argwhere(lanemap.yellow)[:50]
+    pts = lanemap.info.pixel_to_world(yellow[:, 1], yellow[:, 0])
+    solid = with_colour(np.full(len(pts), LineClass.SOLID, np.int8), np.full(len(pts), Colour.YELLOW, np.int8))
+    q, _, inside = lanemap.nearest(pts, solid)  # Duckietown's yellow is only dashed: "yellow solid" reads all yellow
+    assert inside.all() and np.max(np.linalg.norm(q - pts, axis=1)) < 2 * lanemap.stats.yellow_width
