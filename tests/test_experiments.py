@@ -35,6 +35,7 @@ EXPECTED = {
     "conditions": ["conditions.csv", "conditions.md", "conditions.png"],
     "robust": ["robust.csv", "robust.md", "robust_ablation.csv", "robust_ablation.md", "robust.png"],
     "measurement": ["measurement.csv", "measurement.md", "measurement.png"],
+    "scales": ["scales.csv", "scales.md"],
 }
 
 
