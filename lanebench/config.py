@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 from omegaconf import Container, DictConfig, OmegaConf
 
 from lanebench.errors import ConfigError, require
+from lanebench.lanemap import check_colours
 from lanebench.recording import recording_fingerprint
 
 T = TypeVar("T")
@@ -190,6 +191,8 @@ class ExtractorSettings:
     """The `extractor` keys outside the onboard / aerial settings."""
 
     lane_width: float | None = None
+    marking_width: float | str | None = None  # metres, or auto / null: measured on the map when a knob needs it
+    classes: tuple[str, ...] | str = "auto"  # marking colours: auto (paper: white; robust: white and yellow) or a list
     scale_frames: int = 10
     scale: float | str = 1.0  # extractor.onboard.scale: a factor or 'auto'
     mount: str | None = None  # None: each localizer's default; fixed | estimated
@@ -198,6 +201,16 @@ class ExtractorSettings:
         mounts = (None, "fixed", "estimated")
         require(self.mount in mounts, "extractor.mount", f"must be null, 'fixed' or 'estimated', got {self.mount!r}")
         require(self.lane_width is None or self.lane_width > 0, "extractor.lane_width", f"must be > 0, got {self.lane_width}")
+        mw = self.marking_width
+        require(
+            mw in (None, "auto") or (isinstance(mw, float) and mw > 0),
+            "extractor.marking_width",
+            f"must be > 0 or auto, got {mw!r}",
+        )
+        if isinstance(self.classes, str):
+            require(self.classes == "auto", "extractor.classes", f"must be auto or a list of colours, got {self.classes!r}")
+        else:
+            check_colours(self.classes, "extractor.classes")
         require(self.scale_frames >= 1, "extractor.scale_frames", f"must be >= 1, got {self.scale_frames}")
         scale_ok = self.scale == "auto" or (isinstance(self.scale, float) and self.scale > 0)
         require(scale_ok, "extractor.onboard.scale", f"must be > 0 or 'auto', got {self.scale!r}")
@@ -254,14 +267,17 @@ def validate(cfg: DictConfig) -> None:
     from lanebench.features.onboard import OnboardSettings
     from lanebench.localizers import SHARED_KEYS, LocalizerSettings, RobustSettings
     from lanebench.metrics import SuccessCriteria
+    from lanebench.scale import TAPE, resolve
     from lanebench.world.generate import SyntheticConfig
+    from lanebench.world.presets import apply_preset
 
+    cfg, _ = resolve(cfg, TAPE)  # knobs left auto are checked at their tape values (the recording sets them later)
     init_keys = ("init", "initial_pose", "init_perturbation")
     to_dataclass(RunSettings, {"seed": cfg.seed, "resume": cfg.resume}, "")
     to_dataclass(DatasetSettings, cfg.dataset, "dataset", ignore=("world",))
     if cfg.dataset.get("kind") == "synthetic":
         try:
-            to_dataclass(SyntheticConfig, cfg.dataset.world, "dataset.world")
+            to_dataclass(SyntheticConfig, apply_preset(_plain(cfg.dataset.world, ())), "dataset.world")
         except ConfigError as exc:  # SyntheticConfig's own range checks name the bare field
             key = exc.key if exc.key.startswith("dataset.world") else f"dataset.world.{exc.key}"
             raise ConfigError(key, exc.problem) from None

@@ -18,14 +18,18 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from lanebench.features.aerial import UnknownRegions
-from lanebench.features.segment import component_shapes
+from lanebench.errors import require
+from lanebench.features.segment import component_shapes, typical_width_px
 from lanebench.recording import MapInfo
+
+if TYPE_CHECKING:  # features.aerial imports this module's colours
+    from lanebench.features.aerial import UnknownRegions
 
 TILE_BITS = 4
 TILE = 1 << TILE_BITS  # side of a stored nearest-table tile (pixels)
@@ -41,6 +45,31 @@ class LineClass(IntEnum):
     UNKNOWN = 2
 
 
+class Colour(IntEnum):
+    """Paint colour, a second attribute of a marking beside its LineClass."""
+
+    WHITE = 0
+    YELLOW = 1
+
+
+N_LINE = len(LineClass)
+COLOUR_NAMES = tuple(c.name.lower() for c in Colour)  # extractor.classes and the world's paint use these names
+
+
+def check_colours(colours: tuple[str, ...], key: str) -> None:
+    """One-line error unless `colours` is a non-empty list of distinct COLOUR_NAMES."""
+    ok = len(colours) > 0 and len(set(colours)) == len(colours) and set(colours) <= set(COLOUR_NAMES)
+    require(ok, key, f"must be a non-empty list of {', '.join(COLOUR_NAMES)}, got {list(colours)}")
+
+
+def with_colour(line: np.ndarray, colour: np.ndarray | None) -> np.ndarray:
+    """Class codes matched within their colour too: LineClass + N_LINE x (1 + Colour) per point (colour None:
+    the plain LineClass codes, which match markings of either colour)."""
+    if colour is None:
+        return line
+    return (np.asarray(line, np.int8) + N_LINE * (1 + np.asarray(colour, np.int8))).astype(np.int8)
+
+
 @dataclass(frozen=True)
 class MapStats:
     """What the map says about its own paint, in metres (estimated, never assumed)."""
@@ -53,6 +82,7 @@ class MapStats:
     n_dropped: int
     pixels_kept: int
     pixels_dropped: int
+    yellow_width: float | None = None  # the yellow markings' width (None: the map has none)
 
 
 @dataclass
@@ -297,9 +327,10 @@ class LaneMap:
     info: MapInfo
     classes: np.ndarray  # (H, W) int8: -1 no marking, else LineClass
     stats: MapStats
-    tables: dict[LineClass, NearestTable] = field(repr=False)
+    tables: dict[int, NearestTable] = field(repr=False)  # by class code: LineClass, or with_colour's codes
     band: float | None = None  # metres: cells farther from every marking of a class hold no nearest (None: all do)
     unknown: UnknownRegions | None = field(default=None, repr=False)  # where the map cannot show a marking
+    yellow: np.ndarray | None = field(default=None, repr=False)  # (H, W) bool kept yellow markings (None: the map has none)
 
     @property
     def mask(self) -> np.ndarray:
@@ -316,6 +347,7 @@ class LaneMap:
         clean: bool = True,
         band: float | None = None,
         unknown: np.ndarray | None = None,
+        yellow: np.ndarray | None = None,
     ) -> LaneMap:
         """Clean and classify a 0/255 marking mask (the aerial extractor's) and build the tables.
 
@@ -324,21 +356,30 @@ class LaneMap:
         show nothing), its end is no end: points there are matched to the line, not pulled to the end.
         `clean=False` keeps every blob (the ablation). `band` (metres) bounds the tables to the cells that
         near a marking: a query farther from every marking of its class is reported outside (memory then
-        grows with the paint, not the map's area)."""
+        grows with the paint, not the map's area). `yellow` (0/255, the aerial extractor's yellow pixels):
+        yellow components are cleaned by their own width and get their own nearest tables (class codes
+        `with_colour`)."""
         res = info.resolution
         comps = _Components.of(marking_mask, glare)
         area, perim, cut = comps.area, comps.perimeter, comps.cut
         width_px = 2.0 * area / perim  # a thin strip of length L, width W: area L W, perimeter ~ 2 L
         length_px = perim / 2.0
         real = np.arange(len(area)) > 0
+        is_yellow = np.zeros(len(area), bool)  # components most of whose pixels are yellow
+        if yellow is not None:
+            count = np.zeros(len(area))
+            for r0, r1, offset, lab in comps.strips:  # lab: the strip's marking pixels in np.nonzero order
+                on_yellow = yellow[r0:r1][marking_mask[r0:r1] > 0] > 0
+                count += np.bincount(offset + lab[on_yellow], minlength=len(area))
+            is_yellow = 2 * count > area
+            is_yellow[0] = False
+        w_yellow = typical_width_px(area, perim, is_yellow)
         if line_width_hint is not None:
             w_mark = line_width_hint / res
         else:  # area-weighted median width of the elongated blobs: the paint dominates by area
-            cand = real & (length_px > 3 * width_px)
-            order = np.argsort(width_px[cand])
-            cum = np.cumsum(area[cand][order])
-            w_mark = float(width_px[cand][order][np.searchsorted(cum, cum[-1] / 2)]) if cand.any() else 1.0
-        line_like = real & (width_px >= 0.5 * w_mark) & (width_px <= 2.0 * w_mark) & ((length_px >= 3.0 * w_mark) | cut)
+            w_mark = typical_width_px(area, perim, real & ~is_yellow) or w_yellow or 1.0
+        w_comp = np.where(is_yellow, w_yellow or w_mark, w_mark)  # each colour is cleaned by its own width
+        line_like = real & (width_px >= 0.5 * w_comp) & (width_px <= 2.0 * w_comp) & ((length_px >= 3.0 * w_comp) | cut)
         if not clean:
             line_like = real.copy()
         split = _split_short_long(length_px[line_like & ~cut])
@@ -368,23 +409,50 @@ class LaneMap:
             n_dropped=int(real.sum() - line_like.sum()),
             pixels_kept=n_kept,
             pixels_dropped=n_marked - n_kept,
+            yellow_width=None if w_yellow is None else w_yellow * res,
         )
         band_px = None if band is None else band / res
         ridges = _ridges(classes, max(1.0, w_mark))
-        tables = {}
-        for c in LineClass:
-            rows, cols, normal = ridges[c]
-            open_end = _near(unknown, rows, cols, max(1, round(2 * w_mark)))  # within two marking widths (the blur)
+        radius = max(1, round(2 * w_mark))  # within two marking widths (the paint's blur) of an unknown region
+
+        def table(rows: np.ndarray, cols: np.ndarray, normal: np.ndarray) -> NearestTable:
+            open_end = _near(unknown, rows, cols, radius)
             if open_end.any():  # the structure tensor at a cut end sees the end cap: take the direction of the ridge behind it
+                normal = normal.copy()
                 normal[open_end] = _ridge_normals(np.column_stack([cols, rows]), np.flatnonzero(open_end), 4.0 * w_mark)
-            tables[c] = _table(classes.shape, info, rows, cols, normal, band_px, open_end)
-        return cls(info, classes, stats, tables, band, UnknownRegions(unknown, info) if unknown is not None else None)
+            return _table(classes.shape, info, rows, cols, normal, band_px, open_end)
+
+        tables: dict[int, NearestTable] = {c: table(*ridges[c]) for c in LineClass}
+        kept_yellow = np.zeros(marking_mask.shape, bool)
+        if is_yellow.any():
+            for r0, r1, offset, lab in comps.strips:
+                kept_yellow[r0:r1][marking_mask[r0:r1] > 0] = (is_yellow & (comp_class >= 0))[offset + lab]
+        for colour in Colour:
+            if not kept_yellow.any():  # a map without yellow: the colour codes read the plain tables
+                tables.update({c + N_LINE * (1 + colour): tables[c] for c in LineClass})
+                continue
+
+            def of_colour(c: LineClass, colour: Colour = colour) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                rows, cols, normal = ridges[c]
+                keep = kept_yellow[rows, cols] == (colour == Colour.YELLOW)
+                return rows[keep], cols[keep], normal[keep]
+
+            anything = table(*of_colour(LineClass.UNKNOWN))
+            for c in LineClass:
+                # a line class this colour never has on the map (Duckietown's yellow is only dashed) tells nothing:
+                # such points match every marking of their colour (merged dashes read as solid onboard, for one)
+                own = of_colour(c) if c != LineClass.UNKNOWN else None
+                tables[c + N_LINE * (1 + colour)] = table(*own) if own is not None and len(own[0]) else anything
+        from lanebench.features.aerial import UnknownRegions
+
+        unknown_regions = UnknownRegions(unknown, info) if unknown is not None else None
+        return cls(info, classes, stats, tables, band, unknown_regions, kept_yellow if kept_yellow.any() else None)
 
     def nearest(self, pts: np.ndarray, cls: np.ndarray | LineClass) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(nearest marking world point Nx2, its line normal Nx2, inside-map mask) of Nx2 world points,
-        each matched only within its class (UNKNOWN: against every marking); a point beyond `band` of
-        every marking of its class is outside. Next to an open end the nearest point is the foot on the
-        line's tangent (point-to-line: the marking may go on unseen)."""
+        each matched only within its class (UNKNOWN: against every marking; a `with_colour` code: only markings of
+        that colour too); a point beyond `band` of every marking of its class is outside. Next to an open end the
+        nearest point is the foot on the line's tangent (point-to-line: the marking may go on unseen)."""
         info = self.info
         u = np.floor((pts[:, 0] - info.origin[0]) / info.resolution).astype(np.int64)
         v = np.floor(info.height - (pts[:, 1] - info.origin[1]) / info.resolution).astype(np.int64)
@@ -395,7 +463,7 @@ class LaneMap:
         cls_arr = np.broadcast_to(np.asarray(cls, dtype=np.int8), (len(pts),))
         for c in np.unique(cls_arr):
             sel = cls_arr == c
-            t = self.tables[LineClass(int(c))]
+            t = self.tables[int(c)]
             lab = t.labels(v[sel], u[sel])
             inside[sel] &= lab > 0
             q[sel] = t.world[lab]
@@ -417,4 +485,5 @@ class LaneMap:
             "map_components_dropped": s.n_dropped,
             "map_points_kept": s.pixels_kept,
             "map_points_dropped": s.pixels_dropped,
+            **({"map_yellow_width_m": s.yellow_width} if s.yellow_width is not None else {}),
         }
