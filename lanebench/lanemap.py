@@ -193,19 +193,19 @@ class LaneMap:
 
         tables: dict[int, NearestTable] = {c: cls._table(of_class(c), info, nu, nv) for c in LineClass}
         kept_yellow = (is_yellow & (comp_class >= 0))[labels]
+        has_yellow = bool(kept_yellow.any())
         for colour, sel in ((Colour.WHITE, ~kept_yellow), (Colour.YELLOW, kept_yellow)):
-            if not kept_yellow.any():  # a map without yellow: the colour codes read the plain tables
+            if not has_yellow:  # a map without yellow: the colour codes read the plain tables
                 tables.update({c + N_LINE * (1 + colour): tables[c] for c in LineClass})
                 continue
-            anything = cls._table(of_class(LineClass.UNKNOWN) & sel, info, nu, nv)
+            anything = cls._table(sel & (classes >= 0), info, nu, nv)
             for c in LineClass:
                 # a line class this colour never has on the map (Duckietown's yellow is only dashed) tells nothing:
                 # such points match every marking of their colour (merged dashes read as solid onboard, for one)
-                present = c == LineClass.UNKNOWN or bool((of_class(c) & sel).any())
-                tables[c + N_LINE * (1 + colour)] = (
-                    cls._table(of_class(c) & sel, info, nu, nv) if present and c != LineClass.UNKNOWN else anything
-                )
-        return cls(info, kept, classes, stats, tables, kept_yellow if kept_yellow.any() else None)
+                own = of_class(c) & sel
+                use_own = c != LineClass.UNKNOWN and bool(own.any())
+                tables[c + N_LINE * (1 + colour)] = cls._table(own, info, nu, nv) if use_own else anything
+        return cls(info, kept, classes, stats, tables, kept_yellow if has_yellow else None)
 
     @staticmethod
     def _table(sel: np.ndarray, info: MapInfo, nu: np.ndarray, nv: np.ndarray) -> NearestTable:
