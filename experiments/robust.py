@@ -1,7 +1,8 @@
 """The robust tracker beside the paper's localizer: whole laps of every built-in track at 30 and 10 fps.
 
 Variants per track and frame rate: the faithful paper localizer (results/paper_baseline.md has the
-paper with odometry too), the robust tracker with odometry and with constant velocity (no odometry).
+paper with odometry too), the robust tracker and the particle filter (`localizer=pf`), each with
+odometry and with constant velocity (no odometry).
 Success here is the issue's bar: position error < 5 cm and heading error < 2°. `trefoil` is a track shape added after the robust
 tracker was developed (a check of generalisation, reported apart). An ablation on one track switches
 each part of the robust tracker off in turn. Writes results/robust.md, robust_ablation.md and robust.png.
@@ -31,6 +32,8 @@ VARIANTS = {
     "paper (faithful)": ("localizer=paper",),
     "robust, odometry": ("localizer=robust", "localizer.motion=odometry"),
     "robust, constant velocity": ("localizer=robust", "localizer.motion=constant_velocity"),
+    "pf, odometry": ("localizer=pf", "localizer.motion=odometry"),
+    "pf, constant velocity": ("localizer=pf", "localizer.motion=constant_velocity"),
 }
 ABLATIONS = {
     "robust (all parts)": (),
@@ -67,6 +70,7 @@ def row(summary: dict, table: pd.DataFrame) -> dict:
         "NaN poses": int(table[["x", "y", "yaw"]].isna().any(axis=1).sum()),
         "ms/frame": ms,
         "fps (1 core)": 1e3 / ms,
+        "particles med": summary.get("particles_median", np.nan),
     }
 
 

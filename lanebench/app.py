@@ -1,6 +1,6 @@
 """Wire the pipeline stages from a Hydra config and run one recording end to end.
 
-recording -> BEV + onboard features -> the configured localizer (paper or robust, one `update` per
+recording -> BEV + onboard features -> the configured localizer (paper, robust or pf, one `update` per
 frame) -> metrics against ground truth -> per-frame CSV, metrics.json, TUM, .rrd.
 """
 
@@ -62,9 +62,15 @@ class PartialTable:
         self._fh.close()
 
 
-def initial_pose(rec: Recording, cfg: DictConfig) -> np.ndarray:
-    """First frame's starting pose: explicit, the recording's, or ground truth, then perturbed."""
+def initial_pose(rec: Recording, cfg: DictConfig, starts_globally: bool = False) -> np.ndarray | None:
+    """First frame's starting pose: explicit, the recording's, or ground truth, then perturbed; None (a
+    global start) for `init: global`, or when the recording gives no pose and the localizer can start globally."""
     source = cfg.init
+    if source == "global" or (
+        starts_globally and cfg.initial_pose is None and rec.initial_pose is None and rec.groundtruth is None
+    ):
+        require(starts_globally, "localizer.init", "global needs a localizer that starts without a pose (localizer=pf)")
+        return None
     if cfg.initial_pose is not None:
         pose = np.array(list(cfg.initial_pose), dtype=np.float64)
         require(pose.shape == (3,) and bool(np.isfinite(pose).all()), "localizer.initial_pose", "must be [x, y, yaw], finite")
@@ -139,7 +145,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     n_frames = len(rec) if cfg.dataset.max_frames is None else min(len(rec), int(cfg.dataset.max_frames))
     require(n_frames >= 1, "dataset.max_frames", "must be >= 1")
     localizer = pipe.make_localizer()
-    localizer.start(initial_pose(rec, cfg.localizer))
+    localizer.start(initial_pose(rec, cfg.localizer, getattr(localizer, "starts_globally", False)))
 
     logger = None
     if cfg.logging.rerun:
@@ -218,7 +224,10 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     return RunOutputs(out_dir, summary, table)
 
 
-VIEWER_NUMBERS = ("fitness", "innovation_nis", "degeneracy", "pitch_offset_deg", "roll_offset_deg", "n_candidates")
+VIEWER_NUMBERS = (
+    *("fitness", "innovation_nis", "degeneracy", "pitch_offset_deg", "roll_offset_deg", "n_candidates"),
+    *("n_particles", "ess", "mode_share"),
+)
 
 
 def _log_frame(
@@ -261,6 +270,7 @@ def _log_frame(
             flags=flags,
             status=est.status,  # statuses outside the viewer's palette (the paper's reasons) show as flagged
             covariance=est.covariance,
+            particles=est.view.particles,
             text=text,
         )
     )
@@ -284,6 +294,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("nees_mean", "{:.2f}"),
         ("pitch_error_deg_median", "{:.3f} deg"),
         ("nn_rmse_px_median", "{:.2f} px"),
+        ("first_fix_frame", "{}"),
+        ("particles_median", "{:.0f}"),
+        ("injected_particles", "{}"),
         ("fps", "{:.1f}"),
     ]
     return "\n".join(f"  {k:26s} {fmt.format(summary[k])}" for k, fmt in keys if k in summary)

@@ -180,8 +180,8 @@ class InitSettings:
     init_perturbation: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        choices = ("recording", "groundtruth")
-        require(self.init in choices, "localizer.init", f"must be 'recording' or 'groundtruth', got {self.init!r}")
+        choices = ("recording", "groundtruth", "global")
+        require(self.init in choices, "localizer.init", f"must be 'recording', 'groundtruth' or 'global', got {self.init!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -246,7 +246,7 @@ def validate(cfg: DictConfig) -> None:
     from lanebench.camera import BevSpec
     from lanebench.features.aerial import AerialSettings
     from lanebench.features.onboard import OnboardSettings
-    from lanebench.localizers import SHARED_KEYS, LocalizerSettings, RobustSettings
+    from lanebench.localizers import SHARED_KEYS, LocalizerSettings, PFSettings, RobustSettings
     from lanebench.metrics import SuccessCriteria
     from lanebench.world.generate import SyntheticConfig
 
@@ -264,7 +264,7 @@ def validate(cfg: DictConfig) -> None:
     to_dataclass(ExtractorSettings, {**_plain(cfg.extractor, ("onboard", "aerial")), "scale": scale}, "extractor")
     to_dataclass(OnboardSettings, cfg.extractor.onboard, "extractor.onboard", ignore=("scale",)).validate()
     to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial").validate()
-    method = RobustSettings if cfg.localizer.get("name") == "robust" else LocalizerSettings
+    method = {"robust": RobustSettings, "pf": PFSettings}.get(str(cfg.localizer.get("name")), LocalizerSettings)
     to_dataclass(method, cfg.localizer, "localizer", ignore=SHARED_KEYS).validate()
     to_dataclass(InitSettings, {k: cfg.localizer.get(k) for k in init_keys if cfg.localizer.get(k) is not None}, "localizer")
     to_dataclass(BackendKnobs, cfg.backend, "backend")

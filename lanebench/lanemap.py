@@ -88,6 +88,7 @@ class LaneMap:
     classes: np.ndarray  # (H, W) int8: -1 no marking, else LineClass
     stats: MapStats
     tables: dict[LineClass, NearestTable] = field(repr=False)
+    _distances: dict[LineClass, np.ndarray] = field(default_factory=dict, repr=False)  # built on first use
 
     @classmethod
     def build(
@@ -172,12 +173,7 @@ class LaneMap:
     def nearest(self, pts: np.ndarray, cls: np.ndarray | LineClass) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(nearest marking world point Nx2, its line normal Nx2, inside-map mask) of Nx2 world points,
         each matched only within its class (UNKNOWN: against every marking)."""
-        info = self.info
-        u = np.floor((pts[:, 0] - info.origin[0]) / info.resolution).astype(np.int64)
-        v = np.floor(info.height - (pts[:, 1] - info.origin[1]) / info.resolution).astype(np.int64)
-        inside = (u >= 0) & (u < info.width) & (v >= 0) & (v < info.height)
-        flat = np.where(inside, v * info.width + np.clip(u, 0, info.width - 1), 0)
-        flat = np.clip(flat, 0, info.width * info.height - 1)
+        flat, inside = self._flat_index(pts)
         q = np.zeros((len(pts), 2))
         n = np.zeros((len(pts), 2))
         cls_arr = np.broadcast_to(np.asarray(cls, dtype=np.int8), (len(pts),))
@@ -189,6 +185,37 @@ class LaneMap:
             q[sel] = t.world[lab]
             n[sel] = t.normal[lab]
         return q, n, inside
+
+    def _flat_index(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(flat raster index, inside-map mask) of Nx2 world points."""
+        info = self.info
+        u = np.floor((pts[:, 0] - info.origin[0]) / info.resolution).astype(np.int64)
+        v = np.floor(info.height - (pts[:, 1] - info.origin[1]) / info.resolution).astype(np.int64)
+        inside = (u >= 0) & (u < info.width) & (v >= 0) & (v < info.height)
+        flat = np.where(inside, v * info.width + np.clip(u, 0, info.width - 1), 0)
+        return np.clip(flat, 0, info.width * info.height - 1), inside
+
+    def distance_raster(self, c: LineClass) -> np.ndarray:
+        """(H*W,) float32 distance (metres) of every map cell's centre to the nearest centreline of class
+        `c` (inf where the class has no marking): the particle filter's likelihood field, one read per point."""
+        if c not in self._distances:
+            t, info = self.tables[c], self.info
+            rows, cols = np.indices(t.labels.shape)
+            centres = info.pixel_to_world(cols.ravel(), rows.ravel())
+            lab = t.labels.ravel()
+            d = np.hypot(*(centres - t.world[lab]).T).astype(np.float32)
+            self._distances[c] = np.where(lab > 0, d, np.float32(np.inf))
+        return self._distances[c]
+
+    def distance(self, pts: np.ndarray, cls: np.ndarray) -> np.ndarray:
+        """Distance (metres) of Nx2 world points to the nearest centreline of their class, to the map cell's
+        resolution (inf outside the map or where the class has no marking)."""
+        flat, inside = self._flat_index(pts)
+        out = np.full(len(pts), np.inf, np.float32)
+        for c in np.unique(cls):
+            sel = inside & (cls == c)
+            out[sel] = self.distance_raster(LineClass(int(c))).take(flat[sel])
+        return out
 
     def summary(self) -> dict[str, float | int | None]:
         """The map's measured paint and what cleaning kept, for the run summary."""

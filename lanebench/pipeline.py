@@ -25,6 +25,8 @@ from lanebench.localizers import (
     Localizer,
     LocalizerSettings,
     PaperLocalizer,
+    ParticleFilter,
+    PFSettings,
     RobustLocalizer,
     RobustSettings,
 )
@@ -74,9 +76,10 @@ class Pipeline:
 
     def make_localizer(self) -> Localizer:
         """The localizer the config names (`localizer.name`)."""
-        if str(self.cfg.localizer.name) == "paper":
+        name = str(self.cfg.localizer.name)
+        if name == "paper":
             return self.localizer()
-        return self.robust()
+        return self.particle_filter() if name == "pf" else self.robust()
 
     def robust(self, **settings: Any) -> RobustLocalizer:
         """The robust tracker on this map; `settings` override RobustSettings fields."""
@@ -97,6 +100,28 @@ class Pipeline:
             float(self.lane_width),  # type: ignore[arg-type]
             replace(base, **settings),
             self.aerial.unknown,
+        )
+
+    def particle_filter(self, **settings: Any) -> ParticleFilter:
+        """The particle filter on this map, seeded from cfg.seed; `settings` override PFSettings fields."""
+        base = (
+            to_dataclass(PFSettings, self.cfg.localizer, "localizer", ignore=SHARED_KEYS)
+            if str(self.cfg.localizer.name) == "pf"
+            else PFSettings()
+        )
+        require(
+            self.lane_width is not None,
+            "extractor.lane_width",
+            "the particle filter needs dataset.yaml lane_width or extractor.lane_width",
+        )
+        return ParticleFilter(
+            self.lanemap,
+            self.extractor,
+            MountModel(self.recording.camera, self.scale),
+            float(self.lane_width),  # type: ignore[arg-type]
+            replace(base, **settings),
+            self.aerial.unknown,
+            seed_value=int(self.cfg.seed),
         )
 
     def localizer(self, backend: str | None = None, offsets: np.ndarray | None = None, **settings: Any) -> PaperLocalizer:

@@ -34,6 +34,7 @@ class ViewData:
     roi_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     roi_polygon: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     initial_guesses: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    particles: np.ndarray | None = None  # Px3 particle poses of a particle filter
 
 
 @dataclass

@@ -80,6 +80,42 @@ class RobustSettings:
         self.velocity_noise.validate("localizer.velocity_noise")
 
 
+def field_model(lanemap: LaneMap, bev_resolution: float, lane_width: float) -> tuple[FieldSettings, float]:
+    """(residual model of the likelihood field, measurement grid cell), both from the map's paint and the lane width."""
+    stats = lanemap.stats
+    res = max(bev_resolution, lanemap.info.resolution)
+    cell = stats.marking_width / 2  # one point per half marking width ...
+    # ... so a marking-width patch (the scale of blur and paint edges) holds (w / cell)^2 = 4 correlated points
+    settings = FieldSettings(
+        sigma=float(np.hypot(stats.marking_width / np.sqrt(12), res)),  # uniform paint width + pixel
+        gate=lane_width / 4,  # farther than a quarter lane from its line: belongs to no line
+        correlation=(stats.marking_width / cell) ** 2,
+    )
+    return settings, cell
+
+
+def marking_points(
+    feats: Any, edge: np.ndarray, extractor: OnboardExtractor, lanemap: LaneMap, cell: float, class_aware: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """(points, LineClass) of one frame's marking pixels, one mean point per `cell` (vehicle frame)."""
+    pts = feats.points
+    if len(pts) == 0:
+        return pts, np.zeros(0, np.int8)
+    if class_aware:
+        cls = classify_pixels(feats.mask, edge, extractor.bev.spec.resolution, lanemap.stats.dash_length)
+    else:
+        cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
+    return grid_downsample(pts, cls, cell)
+
+
+def weakest_std(information: np.ndarray, lever: float) -> float:
+    """Std (metres) of a pose fix along its least constrained direction of (x, y, yaw), yaw counted as the
+    displacement it causes `lever` metres away (inf when some direction is not constrained at all)."""
+    scale = np.diag([1.0, 1.0, 1.0 / max(lever, 1e-6)])
+    lam = np.linalg.eigvalsh(scale @ information[:3, :3] @ scale)[0]
+    return float(1.0 / np.sqrt(lam)) if lam > 0 else float("inf")
+
+
 @dataclass
 class RobustLocalizer:
     """The robust tracker on one LaneMap; `update` is called once per frame after `start`."""
@@ -96,20 +132,8 @@ class RobustLocalizer:
     def __post_init__(self) -> None:
         s = self.settings
         s.validate()
-        stats = self.lanemap.stats
-        res = max(self.extractor.bev.spec.resolution, self.lanemap.info.resolution)
-        self.cell = stats.marking_width / 2  # one point per half marking width ...
-        # ... so a marking-width patch (the scale of blur and paint edges) holds (w / cell)^2 = 4 correlated points
-        self.field = FieldRegistration(
-            self.lanemap,
-            self.mount_model,
-            FieldSettings(
-                sigma=float(np.hypot(stats.marking_width / np.sqrt(12), res)),  # uniform paint width + pixel
-                gate=self.lane_width / 4,  # farther than a quarter lane from its line: belongs to no line
-                correlation=(stats.marking_width / self.cell) ** 2,
-            ),
-            estimate_mount=s.mount == "estimated",
-        )
+        field_settings, self.cell = field_model(self.lanemap, self.extractor.bev.spec.resolution, self.lane_width)
+        self.field = FieldRegistration(self.lanemap, self.mount_model, field_settings, estimate_mount=s.mount == "estimated")
         self.motion = MotionModel(Motion(s.motion), s.odometry_noise, s.velocity_noise)
         self._resolved = Motion(s.motion)
         self._edge = edge_band(self.extractor.roi)
@@ -132,14 +156,9 @@ class RobustLocalizer:
 
     def measurement(self, feats: Any, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         """(points, classes, number skipped in unknown map regions) of one frame, evenly subsampled."""
-        pts = feats.points
+        pts, cls = marking_points(feats, self._edge, self.extractor, self.lanemap, self.cell, self.settings.class_aware)
         if len(pts) == 0:
-            return pts, np.zeros(0, np.int8), 0
-        if self.settings.class_aware:
-            cls = classify_pixels(feats.mask, self._edge, self.extractor.bev.spec.resolution, self.lanemap.stats.dash_length)
-        else:
-            cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
-        pts, cls = grid_downsample(pts, cls, self.cell)
+            return pts, cls, 0
         skipped = 0
         if self.settings.skip_unknown and self.unknown is not None:
             out = self.unknown.covers(transform_points(predicted, pts))
@@ -291,9 +310,7 @@ class RobustLocalizer:
         Degenerate: the markings alone cannot place the points to within one marking width along some
         direction of (x, y, yaw), yaw counted as the displacement it causes `lever` metres away: along a
         solid straight, or a rotation about the centre of a single arc. That direction came from the prior."""
-        scale = np.diag([1.0, 1.0, 1.0 / max(lever, 1e-6)])
-        lam = np.linalg.eigvalsh(scale @ fit.information[:3, :3] @ scale)[0]
-        weakest = float(1.0 / np.sqrt(lam)) if lam > 0 else float("inf")
+        weakest = weakest_std(fit.information, lever)
         spread = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]))
         s = self.settings
         if fit.inlier_fraction < s.min_fit_fraction or spread > self.lane_width / 4 or innovation > self._innovation_limit:
