@@ -2,32 +2,34 @@
 
 Per frame: move every particle by the motion step (odometry or constant velocity) with noise drawn
 from the motion model's AMCL-style covariance; weight it by a likelihood field of the frame's lane
-points, class by class (LaneMap's nearest-centreline tables), robust to outliers (a Gaussian hit term
+points, class by class (LaneMap's per-class distance rasters), robust to outliers (a Gaussian hit term
 mixed with a uniform term, AMCL's z_hit / z_rand), with one point per marking-width square (the robust
 tracker's `correlation` points), so that a hundred pixels of one marking do not vote a hundred times.
-Resample with the low-variance sampler when the effective sample size falls below
-half the particles, to a count chosen by KLD sampling (Fox 2003), and inject uniformly drawn
-particles when the short-term fit drops below the long-term one (AMCL's w_fast / w_slow).
+Resample with the low-variance sampler when the effective sample size falls below half the particles,
+to a count chosen by KLD sampling (Fox 2003), and, when the short-term fit drops below the long-term one
+(AMCL's w_fast / w_slow), give that share of the weight to freshly drawn uniform particles.
 
 Without a first pose the filter starts globally: particles spread uniformly over the map poses near a
-marking, heading uniform, as many as the map area over (half a lane width)^2 times the headings that
-move the far edge of the view by half a lane. A particle starts with a broad likelihood (the gate, a
-quarter lane) that halves at every update down to the measurement's own sigma: a coarse start is
-found first, then sharpened (annealing per particle, so injected particles can win against a wrong
-but sharp mode). `seed` takes hypotheses (x, y, yaw, weight) from elsewhere (e.g. a global search).
+marking, heading uniform, one per (half a lane width)^2 cell and per heading step that turns the far
+edge of the view by half a lane. A fresh cloud (global start, seed, injection) is annealed on its first
+frame: weighted with a broad likelihood (the gate, a quarter lane), resampled, jittered, and again with
+half the scale, down to the measurement's own sigma. While no mode dominates, each frame's evidence is
+tempered so that half the cloud survives (sampling luck must not pick between hypotheses).
 
-The camera's pitch and roll wobble: the dominant mode's predicted particles (mean and covariance)
-are the prior of one field registration with the mount free (the robust tracker's FieldRegistration);
-its mount re-projects the points the particles are weighted with, and its pose is the reported one
-(`refine: true`, "PF + local refinement"; `refine: false` reports the particles' mode mean).
-Status: `searching` while no mode holds `mode_share` of the weight, or its spread exceeds the gate,
-or its particles are still annealing; else `lost` / `degenerate` / `ok` as the robust tracker grades.
+Camera pitch / roll wobble and the sharp likelihood: the dominant mode's predicted particles (mean and
+covariance) are the prior of one field registration with the mount free (the robust tracker's
+FieldRegistration). Its mount re-projects the points the particles are weighted with, and the mode's
+particles are moved rigidly onto its pose before weighting (the improved proposal of Grisetti et al.
+2007). The reported pose is that registration ("PF + local refinement"; `refine: false` reports the
+particles' mode mean). `seed` takes hypotheses (x, y, yaw, weight) from elsewhere (a global search).
+Status: `searching` while no mode holds `mode_share` of the weight or its spread exceeds the gate;
+else `lost` (fit fraction), `degenerate` (weakest direction beyond a marking width) or `ok`.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -40,6 +42,7 @@ from lanebench.features.bev_motion import BevMotion
 from lanebench.features.line_classes import edge_band
 from lanebench.features.mount import MountModel, mount_observable
 from lanebench.features.onboard import OnboardExtractor
+from lanebench.features.segment import grid_downsample
 from lanebench.geometry import transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
 from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
@@ -193,11 +196,10 @@ class ParticleFilter:
     def __post_init__(self) -> None:
         s = self.settings
         s.validate()
-        model, cell = field_model(self.lanemap, self.extractor.bev.spec.resolution, self.lane_width)
-        # the robust tracker's `correlation` points share one marking-width square: the filter keeps one
-        # point per square, each an independent measurement (the same information, a quarter of the lookups)
-        self.cell = cell * float(np.sqrt(model.correlation))
-        model = replace(model, correlation=1.0)
+        model, self.fine_cell = field_model(self.lanemap, self.extractor.bev.spec.resolution, self.lane_width)
+        # the registration uses the robust tracker's points (`correlation` per marking-width square); the
+        # particles are weighted with one point per square, each an independent measurement (a quarter of the lookups)
+        self.cell = self.fine_cell * float(np.sqrt(model.correlation))
         self.field = FieldRegistration(self.lanemap, self.mount_model, model, estimate_mount=s.mount == "estimated")
         self.sigma, self.gate = model.sigma, model.gate
         self.view_range = float(self.extractor.bev.spec.x_max)
@@ -408,7 +410,7 @@ class ParticleFilter:
         predicted = prior_mode.mean if prior_mode is not None else self.mode().mean
         if frame.features is None:
             return self._keep(frame, predicted, "unreadable", t0)
-        pts, cls = marking_points(frame.features, self._edge, self.extractor, self.lanemap, self.cell, s.class_aware)
+        pts, cls = marking_points(frame.features, self._edge, self.extractor, self.lanemap, self.fine_cell, s.class_aware)
         skipped = 0
         if s.skip_unknown and self.unknown is not None and prior_mode is not None and len(pts):
             out = self.unknown.covers(transform_points(predicted, pts))
@@ -422,28 +424,29 @@ class ParticleFilter:
         if fit is not None and prior_mode is not None:
             self._propose(prior_mode, fit.pose)
         moved = self.field.mount.apply(pts, mount)
+        sparse, sparse_cls = grid_downsample(moved, cls, self.cell)
 
         if self._anneal_from is not None:  # a fresh cloud (global start or seed): anneal it on this frame
-            self.particles, loglik = self.anneal(self.particles, moved, cls, lever, self._anneal_from)
+            self.particles, loglik = self.anneal(self.particles, sparse, sparse_cls, lever, self._anneal_from)
             self.weights = np.full(len(self.particles), 1.0 / len(self.particles))
             self._in_mode = np.zeros(len(self.particles), bool)
             self._anneal_from = None
         else:
-            loglik = self.log_likelihood(self.particles, moved, cls, self.sigma)
-        per_measurement = np.exp(loglik * max(1.0, (self.sigma / self.cell) ** 2) / len(pts))  # geometric mean
+            loglik = self.log_likelihood(self.particles, sparse, sparse_cls, self.sigma)
+        per_measurement = np.exp(loglik * max(1.0, (self.sigma / self.cell) ** 2) / len(sparse))  # geometric mean
         w_avg = float(self.weights @ per_measurement)
         self._w_slow = w_avg if self._w_slow is None else self._w_slow + s.alpha_slow * (w_avg - self._w_slow)
         self._w_fast = w_avg if self._w_fast is None else self._w_fast + s.alpha_fast * (w_avg - self._w_fast)
         # while hypotheses compete, sampling luck must not pick one: temper the evidence (else take it all)
         keep = s.resample_ess if self._searching else 0.0
         self.weights, beta = tempered(np.log(np.maximum(self.weights, 1e-300)), loglik, keep)
-        injected = self._inject(moved, cls, lever)
+        injected = self._inject(sparse, sparse_cls, lever)
         self._injected_total += injected
         n_particles = len(self.particles)
         ess = float(1.0 / np.sum(self.weights**2))
         post = self.mode()
         self._in_mode = post.members
-        searching = post.share < s.mode_share or post.spread > self.gate
+        searching = post.share < s.mode_share or post.spread > self.gate  # converged: one mode, within a quarter lane
         self._searching = searching
         cloud = self.particles.copy()
 
