@@ -1,7 +1,8 @@
 """Per-frame time of the whole paper localizer on the default recording, per backend and K,
 split into BEV warp, lane extraction and registration (ROI crop + set_target + K ICP runs),
-and of the robust tracker beside it (its extraction keeps every marking blob; its registration
-is the whole `update`: motion, classes, likelihood-field fit with pitch / roll, health).
+and of the robust tracker and the particle filter beside it (their extraction keeps every marking
+blob; their registration is the whole `update`: motion, classes, likelihood field, pitch / roll, health;
+the filter's also its particles).
 
     python benchmarks/localizer.py --out results/localizer_timing.md      # 120 frames per cell
     python benchmarks/localizer.py --frames 20                            # quick look
@@ -29,8 +30,9 @@ KS = (1, 5, 9, 25)
 
 
 def time_cell(pipe, images: list[np.ndarray], backend: str | None, k: int) -> dict[str, float]:
-    """Median milliseconds per frame of each stage, tracking from the true first pose (backend None: the robust tracker)."""
-    localizer = pipe.localizer(backend, n_initial=k) if backend is not None else pipe.robust()
+    """Median milliseconds per frame of each stage, tracking from the true first pose (backend None: the
+    pipeline's own localizer, robust tracker or particle filter)."""
+    localizer = pipe.localizer(backend, n_initial=k) if backend is not None else pipe.make_localizer()
     localizer.start(pipe.truth(0))
     bev, extract, register = [], [], []
     for i, image in enumerate(images):
@@ -72,10 +74,11 @@ def main() -> None:
             cell = time_cell(pipe, images, backend, k)
             rows.append(table_row("paper", backend, k, cell))
             print(f"{backend:10s} K={k:<3d} {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
-    robust = build_pipeline(compose(["localizer=robust", "logging.rerun=false", "logging.progress=false"]))
-    cell = time_cell(robust, images, None, 1)
-    rows.append(table_row("robust", "likelihood field", 1, cell))
-    print(f"robust     {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
+    for name in ("robust", "pf"):
+        pipe_m = build_pipeline(compose([f"localizer={name}", "logging.rerun=false", "logging.progress=false"]))
+        cell = time_cell(pipe_m, images, None, 1)
+        rows.append(table_row(name, "likelihood field", 1, cell))
+        print(f"{name:10s} {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
     table = pd.DataFrame(rows).to_markdown(index=False, floatfmt=".1f")
     header = (
         f"Regenerate: `python benchmarks/localizer.py --frames {args.frames}"

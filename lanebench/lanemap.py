@@ -88,7 +88,7 @@ class LaneMap:
     classes: np.ndarray  # (H, W) int8: -1 no marking, else LineClass
     stats: MapStats
     tables: dict[LineClass, NearestTable] = field(repr=False)
-    _distances: dict[LineClass, np.ndarray] = field(default_factory=dict, repr=False)  # built on first use
+    _distances: np.ndarray | None = field(default=None, repr=False)  # distance_rasters(), built on first use
 
     @classmethod
     def build(
@@ -195,27 +195,29 @@ class LaneMap:
         flat = np.where(inside, v * info.width + np.clip(u, 0, info.width - 1), 0)
         return np.clip(flat, 0, info.width * info.height - 1), inside
 
-    def distance_raster(self, c: LineClass) -> np.ndarray:
-        """(H*W,) float32 distance (metres) of every map cell's centre to the nearest centreline of class
-        `c` (inf where the class has no marking): the particle filter's likelihood field, one read per point."""
-        if c not in self._distances:
-            t, info = self.tables[c], self.info
-            rows, cols = np.indices(t.labels.shape)
+    def distance_rasters(self) -> np.ndarray:
+        """(len(LineClass) * H * W,) float32: for each class in turn, the distance (metres) of every map cell's
+        centre to the nearest centreline of that class (inf where the class has no marking). The particle
+        filter's likelihood field, one read per point; built on first use."""
+        if self._distances is None:
+            info = self.info
+            rows, cols = np.indices((info.height, info.width))
             centres = info.pixel_to_world(cols.ravel(), rows.ravel())
-            lab = t.labels.ravel()
-            d = np.hypot(*(centres - t.world[lab]).T).astype(np.float32)
-            self._distances[c] = np.where(lab > 0, d, np.float32(np.inf))
-        return self._distances[c]
+            parts = []
+            for c in LineClass:
+                t = self.tables[c]
+                lab = t.labels.ravel()
+                d = np.hypot(*(centres - t.world[lab]).T).astype(np.float32)
+                parts.append(np.where(lab > 0, d, np.float32(np.inf)))
+            self._distances = np.concatenate(parts)
+        return self._distances
 
     def distance(self, pts: np.ndarray, cls: np.ndarray) -> np.ndarray:
-        """Distance (metres) of Nx2 world points to the nearest centreline of their class, to the map cell's
-        resolution (inf outside the map or where the class has no marking)."""
+        """Distance (metres) of Nx2 world points to the nearest centreline of their class (LineClass values),
+        to the map cell's resolution (inf outside the map or where the class has no marking)."""
         flat, inside = self._flat_index(pts)
-        out = np.full(len(pts), np.inf, np.float32)
-        for c in np.unique(cls):
-            sel = inside & (cls == c)
-            out[sel] = self.distance_raster(LineClass(int(c))).take(flat[sel])
-        return out
+        d = self.distance_rasters().take(flat + np.asarray(cls, np.int64) * (self.info.width * self.info.height))
+        return np.where(inside, d, np.float32(np.inf))
 
     def summary(self) -> dict[str, float | int | None]:
         """The map's measured paint and what cleaning kept, for the run summary."""

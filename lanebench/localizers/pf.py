@@ -7,7 +7,8 @@ mixed with a uniform term, AMCL's z_hit / z_rand), with one point per marking-wi
 tracker's `correlation` points), so that a hundred pixels of one marking do not vote a hundred times.
 Resample with the low-variance sampler when the effective sample size falls below half the particles,
 to a count chosen by KLD sampling (Fox 2003), and, when the short-term fit drops below the long-term one
-(AMCL's w_fast / w_slow), give that share of the weight to freshly drawn uniform particles.
+(AMCL's w_fast / w_slow) on a frame whose mode lost its markings, give that share of the weight to
+freshly drawn uniform particles.
 
 Without a first pose the filter starts globally: particles spread uniformly over the map poses near a
 marking, heading uniform, one per (half a lane width)^2 cell and per heading step that turns the far
@@ -133,6 +134,9 @@ def tempered(log_weights: np.ndarray, loglik: np.ndarray, min_share: float) -> t
     """(normalised weights w * L^beta, beta): the largest beta <= 1 whose conditional effective sample size
     (Zhou et al. 2016) keeps `min_share` of the particles. Evidence sharper than the cloud can sample
     would leave one lucky particle (a sampling accident, not the posterior): it is taken in part."""
+    if min_share <= 0.0:
+        logw = log_weights + loglik
+        return np.exp(logw - logsumexp(logw)), 1.0
     w = np.exp(log_weights - logsumexp(log_weights))
     ll = loglik - loglik.max()
 
@@ -361,9 +365,11 @@ class ParticleFilter:
         return Mode(in_mode, share, mean, cov)
 
     def _inject(self, pts: np.ndarray, cls: np.ndarray, lever: float) -> int:
-        """AMCL's recovery: when the short-term fit falls below the long-term one, a share 1 - w_fast / w_slow
-        of the weight goes to that share of the uniform global start, annealed on this frame (a sensor
-        reset, Lenser and Veloso 2000: random poses alone would never land within the sharp likelihood)."""
+        """AMCL's recovery, on a frame whose tracked mode lost its markings: when the short-term fit falls below
+        the long-term one, a share 1 - w_fast / w_slow of the weight goes to that share of the uniform global
+        start, annealed on this frame (a sensor reset, Lenser and Veloso 2000: random poses alone would never
+        land within the sharp likelihood). Ungated, the reset also fires on healthy frames and hands weight
+        to look-alike places along a straight."""
         s = self.settings
         if not (s.injection and self._w_slow and self._w_fast is not None):
             return 0
@@ -440,7 +446,8 @@ class ParticleFilter:
         # while hypotheses compete, sampling luck must not pick one: temper the evidence (else take it all)
         keep = s.resample_ess if self._searching else 0.0
         self.weights, beta = tempered(np.log(np.maximum(self.weights, 1e-300)), loglik, keep)
-        injected = self._inject(sparse, sparse_cls, lever)
+        collapsed = fit is not None and fit.inlier_fraction < s.min_fit_fraction  # the tracked mode lost its markings
+        injected = self._inject(sparse, sparse_cls, lever) if collapsed else 0
         self._injected_total += injected
         n_particles = len(self.particles)
         ess = float(1.0 / np.sum(self.weights**2))
