@@ -6,7 +6,7 @@ fix), whether the frames from then on are within 5 cm / 2°, and the false confi
 more than 10 cm off). Writes results/pf_start.md.
 
     python experiments/pf_start.py            # 4 starts on each of oval, kidney, rectangle, trefoil
-    python experiments/pf_start.py --smoke    # 2 starts on the kidney
+    python experiments/pf_start.py --smoke    # 2 starts on the kidney, 12 frames
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     runs = runs_dir(args, "pf_start")
     tracks = ("kidney",) if args.smoke else ("oval", "kidney", "rectangle", "trefoil")
     n_starts = 2 if args.smoke else 4
+    frames = 12 if args.smoke else FRAMES
     rows = []
     for track in tracks:
         length = make_track(track).length
@@ -39,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             start_s = round(length * k / n_starts, 2)
             overrides = (
                 *("dataset=synthetic", f"dataset.world.track={track}", "dataset.world.fps=10"),
-                *(f"dataset.world.n_frames={FRAMES}", f"dataset.world.start_s={start_s}"),
+                *(f"dataset.world.n_frames={frames}", f"dataset.world.start_s={start_s}"),
                 *("localizer=pf", "localizer.init=global", *STRICT, *QUIET),
             )
             summary, table = run_cached(overrides, runs / f"{track}-{start_s:g}")
@@ -57,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             print(rows[-1], flush=True)
     table = pd.DataFrame(rows)
     notes = (
-        f"{FRAMES} frames at 10 fps with odometry from each start; success = within 5 cm / 2°; false confidence = "
+        f"{frames} frames at 10 fps with odometry from each start; success = within 5 cm / 2°; false confidence = "
         "share of all frames reported `ok` more than 10 cm off."
     )
     write_table(table, args.out, "pf_start", command("pf_start.py", args), notes)

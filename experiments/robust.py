@@ -5,7 +5,8 @@ paper with odometry too), the robust tracker and the particle filter (`localizer
 odometry and with constant velocity (no odometry).
 Success here is the issue's bar: position error < 5 cm and heading error < 2°. `trefoil` is a track shape added after the robust
 tracker was developed (a check of generalisation, reported apart). An ablation on one track switches
-each part of the robust tracker off in turn. Writes results/robust.md, robust_ablation.md and robust.png.
+each part of the robust tracker off in turn, another the particle filter's. Writes results/robust.md,
+robust_ablation.md, pf_ablation.md and robust.png.
 
     python experiments/robust.py            # full laps (about 20 minutes on 2 cores)
     python experiments/robust.py --smoke    # 30-frame recordings, a minute
@@ -45,6 +46,13 @@ ABLATIONS = {
     "- fusion (registration alone)": ("localizer.fusion=false",),
     "- mount estimation (camera.yaml pitch)": ("localizer.mount=fixed",),
     "- every marking blob (the paper's polynomial band instead)": ("localizer.polyfit=true",),
+}
+
+PF_ABLATIONS = {
+    "pf (all parts)": (),
+    "- random injection": ("localizer.injection=false",),
+    "- local refinement (the particles' mode mean reported)": ("localizer.refine=false",),
+    "- mount estimation (camera.yaml pitch)": ("localizer.mount=fixed",),
 }
 
 
@@ -118,6 +126,20 @@ def main(argv: Sequence[str] | None = None) -> None:
         "robust_ablation",
         command("robust.py", args),
         f"Each part of the robust tracker switched off in turn ({track}, {fps:g} fps, constant velocity, no odometry).",
+    )
+    pf_rows = []
+    track, fps = ("trefoil", 30.0)  # the unseen track, whose weak stretch tests the injection
+    for name, overrides in (dict(list(PF_ABLATIONS.items())[:2]) if args.smoke else PF_ABLATIONS).items():
+        base = ("dataset=synthetic", f"dataset.world.track={track}", f"dataset.world.fps={fps:g}", *world)
+        out = runs / "pf_ablation" / slug(name)
+        summary, tbl = run_cached([*base, "localizer=pf", "localizer.motion=odometry", *overrides, *STRICT, *QUIET], out)
+        pf_rows.append({"variant": name, **row(summary, tbl), "injected": summary.get("injected_particles", 0)})
+    write_table(
+        pd.DataFrame(pf_rows),
+        args.out,
+        "pf_ablation",
+        command("robust.py", args),
+        f"Parts of the particle filter switched off in turn ({track}, {fps:g} fps, odometry).",
     )
     plot(table, args.out / "robust.png")
 

@@ -33,8 +33,9 @@ EXPECTED = {
     ],
     "basin": ["basin_starts.csv", "basin.csv", "basin.md", "basin_summary.csv", "basin.png", "paper_axes.csv", "paper_axes.md"],
     "conditions": ["conditions.csv", "conditions.md", "conditions.png"],
-    "robust": ["robust.csv", "robust.md", "robust_ablation.csv", "robust_ablation.md", "robust.png"],
+    "robust": ["robust.csv", "robust.md", "robust_ablation.csv", "robust_ablation.md", "pf_ablation.md", "robust.png"],
     "measurement": ["measurement.csv", "measurement.md", "measurement.png"],
+    "pf_start": ["pf_start.csv", "pf_start.md"],
 }
 
 

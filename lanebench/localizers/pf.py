@@ -7,8 +7,8 @@ mixed with a uniform term, AMCL's z_hit / z_rand), with one point per marking-wi
 tracker's `correlation` points), so that a hundred pixels of one marking do not vote a hundred times.
 Resample with the low-variance sampler when the effective sample size falls below half the particles,
 to a count chosen by KLD sampling (Fox 2003), and, when the short-term fit drops below the long-term one
-(AMCL's w_fast / w_slow) on a frame whose mode lost its markings, give that share of the weight to
-freshly drawn uniform particles.
+(AMCL's w_fast / w_slow) once the mode has lost its markings for the fast average's window (1 / alpha_fast
+frames), give that share of the weight to freshly drawn uniform particles.
 
 Without a first pose the filter starts globally: particles spread uniformly over the map poses near a
 marking, heading uniform, one per (half a lane width)^2 cell and per heading step that turns the far
@@ -258,6 +258,7 @@ class ParticleFilter:
         self._rng = np.random.default_rng(self.seed_value)
         self.motion.reset()
         self._first = True
+        self._lost_run = 0  # consecutive frames whose mode lost its markings
         self._searching = pose is None
         self._last_t: float | None = None
         self._previous_bev: np.ndarray | None = None
@@ -365,11 +366,11 @@ class ParticleFilter:
         return Mode(in_mode, share, mean, cov)
 
     def _inject(self, pts: np.ndarray, cls: np.ndarray, lever: float) -> int:
-        """AMCL's recovery, on a frame whose tracked mode lost its markings: when the short-term fit falls below
+        """AMCL's recovery, once the tracked mode has lost its markings for a while: when the short-term fit falls below
         the long-term one, a share 1 - w_fast / w_slow of the weight goes to that share of the uniform global
         start, annealed on this frame (a sensor reset, Lenser and Veloso 2000: random poses alone would never
-        land within the sharp likelihood). Ungated, the reset also fires on healthy frames and hands weight
-        to look-alike places along a straight."""
+        land within the sharp likelihood). Fired on a single weak frame, the reset handed the trefoil's
+        weight to a look-alike place 1.3 m away (results/robust.md before the gate: 93.8 % instead of 100 %)."""
         s = self.settings
         if not (s.injection and self._w_slow and self._w_fast is not None):
             return 0
@@ -446,8 +447,11 @@ class ParticleFilter:
         # while hypotheses compete, sampling luck must not pick one: temper the evidence (else take it all)
         keep = s.resample_ess if self._searching else 0.0
         self.weights, beta = tempered(np.log(np.maximum(self.weights, 1e-300)), loglik, keep)
-        collapsed = fit is not None and fit.inlier_fraction < s.min_fit_fraction  # the tracked mode lost its markings
-        injected = self._inject(sparse, sparse_cls, lever) if collapsed else 0
+        # the tracked mode lost its markings, on every frame of the fast average's window (1 / alpha_fast frames):
+        # a stretch of weak evidence at the true place must not hand the weight to a look-alike one
+        collapsed = fit is not None and fit.inlier_fraction < s.min_fit_fraction
+        self._lost_run = self._lost_run + 1 if collapsed else 0
+        injected = self._inject(sparse, sparse_cls, lever) if self._lost_run >= round(1.0 / s.alpha_fast) else 0
         self._injected_total += injected
         n_particles = len(self.particles)
         ess = float(1.0 / np.sum(self.weights**2))
