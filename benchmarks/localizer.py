@@ -82,6 +82,8 @@ def main() -> None:
     table = pd.DataFrame(rows).to_markdown(index=False, floatfmt=".1f")
     header = (
         f"Regenerate: `python benchmarks/localizer.py --frames {args.frames}"
+        + ("" if args.backends == list(BACKENDS) else f" --backends {' '.join(args.backends)}")
+        + ("" if args.ks == list(KS) else f" --ks {' '.join(map(str, args.ks))}")
         + (f" --out {args.out}`" if args.out else "`")
         + f"\n\nDefault recording (oval, 640x480), first {len(images)} frames, median ms per frame per stage.\n\n"
     )
