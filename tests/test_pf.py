@@ -81,3 +81,17 @@ def test_pf_converges_from_a_uniform_start(bend_recording: Path, tmp_path: Path)
     assert len(fixed) and fixed.frame.iloc[0] <= 10, t[["frame", "status", "mode_share"]]
     assert fixed.success.mean() >= 0.9 and out.summary["false_confidence_rate"] == 0.0
     assert out.summary["first_fix_frame"] == fixed.frame.iloc[0]
+
+
+def test_seed_hook_shares_the_particles_by_hypothesis_weight(synthetic_recording: Path) -> None:
+    cfg = compose(["dataset=folder", f"dataset.path={synthetic_recording}", "localizer=pf", *STRICT])
+    pf = build_pipeline(cfg).make_localizer()
+    a, b = np.array([1.0, 0.5, 0.0]), np.array([-1.0, 0.5, np.pi / 2])
+    pf.seed(np.array([[*a, 3.0], [*b, 1.0]]))
+    near_a = np.hypot(*(pf.particles[:, :2] - a[:2]).T) < 0.2
+    near_b = np.hypot(*(pf.particles[:, :2] - b[:2]).T) < 0.2
+    assert near_a.sum() + near_b.sum() == len(pf.particles) == pf.settings.max_particles
+    assert abs(near_a.mean() - 0.75) < 0.01  # low-variance shares: 3 : 1
+    assert pf._in_mode[near_a].all() and not pf._in_mode[near_b].any()  # the heaviest one is the mode to refine
+    with pytest.raises(Exception, match="hypotheses"):
+        pf.seed(np.array([[0.0, 0.0, 0.0, -1.0]]))

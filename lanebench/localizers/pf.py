@@ -259,7 +259,6 @@ class ParticleFilter:
         self.motion.reset()
         self._first = True
         self._lost_run = 0  # consecutive frames whose mode lost its markings
-        self._searching = pose is None
         self._last_t: float | None = None
         self._previous_bev: np.ndarray | None = None
         self._w_slow: float | None = None
@@ -270,6 +269,7 @@ class ParticleFilter:
         if pose is None:
             particles = self.uniform()
             self._set(particles, np.zeros(len(particles), bool), self.gate)
+            self._searching = True
         else:
             self.seed(np.array([[*np.asarray(pose, dtype=np.float64), 1.0]]))
 
@@ -284,6 +284,7 @@ class ParticleFilter:
         spread = np.array([s.init_sigma_xy, s.init_sigma_xy, np.radians(s.init_sigma_yaw_deg)])
         particles = compose_many(h[idx, :3], self._rng.normal(size=(len(idx), 3)) * spread)
         self._set(particles, idx == int(np.argmax(h[:, 3])), float(np.clip(s.init_sigma_xy, self.sigma, self.gate)))
+        self._searching = len(h) > 1  # several hypotheses compete until one mode dominates
 
     def _set(self, particles: np.ndarray, in_mode: np.ndarray, anneal_from: float | None = None) -> None:
         self.particles = particles
