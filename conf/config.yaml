@@ -49,7 +49,7 @@ hydra:
         dataset.world.preset=tape|duckietown|road             extractor.classes=auto|[white]|[white,yellow]
         (a metric knob set to auto derives from the recording's lane width, marking width, map resolution, camera height)
         dataset.world.frame_format=jpg|png                     extractor.onboard.scale=<number>|auto
-        localizer=paper|robust            localizer.init=recording|groundtruth
+        localizer=paper|robust|pf         localizer.init=recording|groundtruth|global (pf: no first pose)
         localizer.motion=none|odometry (paper); auto, odometry, constant_velocity or none (robust)
         localizer.pattern=lattice|random (paper)                localizer.mount=estimated|fixed (robust)
         localizer.selection=posterior|likelihood (robust)

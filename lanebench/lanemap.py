@@ -474,6 +474,12 @@ class LaneMap:
                 q[open_end] = pts[open_end] - off[:, None] * n[open_end]
         return q, n, inside
 
+    def distance(self, pts: np.ndarray, cls: np.ndarray) -> np.ndarray:
+        """Distance (metres) of Nx2 world points to the nearest centreline of their class code (inf outside the
+        map, beyond `band`, or where the class has no marking): the particle filter's likelihood field."""
+        q, _, inside = self.nearest(pts, cls)
+        return np.where(inside, np.hypot(pts[:, 0] - q[:, 0], pts[:, 1] - q[:, 1]), np.inf).astype(np.float32)
+
     def summary(self) -> dict[str, float | int | None]:
         """The map's measured paint and what cleaning kept, for the run summary."""
         s = self.stats

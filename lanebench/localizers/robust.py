@@ -96,6 +96,31 @@ class RobustSettings:
         self.velocity_noise.validate("localizer.velocity_noise")
 
 
+def marking_points(
+    feats: Any, edge: np.ndarray, extractor: OnboardExtractor, lanemap: LaneMap, cell: float, class_aware: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """(points, class codes) of one frame's marking pixels, one mean point per `cell` (vehicle frame); on a map
+    with yellow the codes carry the colour too (yellow matches yellow, white white: lanemap.with_colour)."""
+    pts = feats.points
+    if len(pts) == 0:
+        return pts, np.zeros(0, np.int8)
+    if class_aware:
+        cls = classify_pixels(feats.mask, edge, extractor.bev.spec.resolution, lanemap.stats.dash_length)
+        if lanemap.yellow is not None:
+            cls = with_colour(cls, feats.colours)
+    else:
+        cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
+    return grid_downsample(pts, cls, cell)
+
+
+def weakest_std(information: np.ndarray, lever: float) -> float:
+    """Std (metres) of a pose fix along its least constrained direction of (x, y, yaw), yaw counted as the
+    displacement it causes `lever` metres away (inf when some direction is not constrained at all)."""
+    scale = np.diag([1.0, 1.0, 1.0 / max(lever, 1e-6)])
+    lam = np.linalg.eigvalsh(scale @ information[:3, :3] @ scale)[0]
+    return float(1.0 / np.sqrt(lam)) if lam > 0 else float("inf")
+
+
 @dataclass
 class RobustLocalizer:
     """The robust tracker on one LaneMap; `update` is called once per frame after `start`."""
@@ -142,16 +167,9 @@ class RobustLocalizer:
 
     def measurement(self, feats: Any, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         """(points, classes, number skipped in unknown map regions) of one frame, evenly subsampled."""
-        pts = feats.points
+        pts, cls = marking_points(feats, self._edge, self.extractor, self.lanemap, self.cell, self.settings.class_aware)
         if len(pts) == 0:
-            return pts, np.zeros(0, np.int8), 0
-        if self.settings.class_aware:
-            cls = classify_pixels(feats.mask, self._edge, self.extractor.bev.spec.resolution, self.lanemap.stats.dash_length)
-            if self.lanemap.yellow is not None:  # yellow matches yellow, white white
-                cls = with_colour(cls, feats.colours)
-        else:
-            cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
-        pts, cls = grid_downsample(pts, cls, self.cell)
+            return pts, cls, 0
         skipped = 0
         if self.settings.skip_unknown and self.unknown is not None:
             out = self.unknown.covers(transform_points(predicted, pts))
@@ -302,9 +320,7 @@ class RobustLocalizer:
         Degenerate: the markings alone cannot place the points to within one marking width along some
         direction of (x, y, yaw), yaw counted as the displacement it causes `lever` metres away: along a
         solid straight, or a rotation about the centre of a single arc. That direction came from the prior."""
-        scale = np.diag([1.0, 1.0, 1.0 / max(lever, 1e-6)])
-        lam = np.linalg.eigvalsh(scale @ fit.information[:3, :3] @ scale)[0]
-        weakest = float(1.0 / np.sqrt(lam)) if lam > 0 else float("inf")
+        weakest = weakest_std(fit.information, lever)
         spread = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]))
         s = self.settings
         if fit.inlier_fraction < s.min_fit_fraction or spread > self.lane_width / 4 or innovation > self._innovation_limit:
