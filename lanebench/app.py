@@ -62,9 +62,20 @@ class PartialTable:
         self._fh.close()
 
 
-def initial_pose(rec: Recording, cfg: DictConfig) -> np.ndarray:
-    """First frame's starting pose: explicit, the recording's, or ground truth, then perturbed."""
+GLOBAL_LOCALIZERS = ("robust",)  # the localizers that can start without a pose (localizer.init=global)
+
+
+def initial_pose(rec: Recording, cfg: DictConfig) -> np.ndarray | None:
+    """First frame's starting pose: explicit, the recording's, or ground truth, then perturbed; None with
+    init=global (the localizer searches the whole map)."""
     source = cfg.init
+    if source == "global":
+        require(
+            cfg.name in GLOBAL_LOCALIZERS,
+            "localizer.init",
+            f"global needs a localizer that can search the map ({', '.join(GLOBAL_LOCALIZERS)}), not {cfg.name!r}",
+        )
+        return None
     if cfg.initial_pose is not None:
         pose = np.array(list(cfg.initial_pose), dtype=np.float64)
         require(pose.shape == (3,) and bool(np.isfinite(pose).all()), "localizer.initial_pose", "must be [x, y, yaw], finite")
@@ -218,7 +229,16 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     return RunOutputs(out_dir, summary, table)
 
 
-VIEWER_NUMBERS = ("fitness", "innovation_nis", "degeneracy", "pitch_offset_deg", "roll_offset_deg", "n_candidates")
+VIEWER_NUMBERS = (
+    "fitness",
+    "innovation_nis",
+    "degeneracy",
+    "pitch_offset_deg",
+    "roll_offset_deg",
+    "n_candidates",
+    "n_hypotheses",
+    "best_probability",
+)
 
 
 def _log_frame(
@@ -261,6 +281,8 @@ def _log_frame(
             flags=flags,
             status=est.status,  # statuses outside the viewer's palette (the paper's reasons) show as flagged
             covariance=est.covariance,
+            hypotheses=est.view.hypotheses,
+            hypothesis_weights=est.view.hypothesis_weights,
             text=text,
         )
     )
@@ -280,6 +302,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("lateral_error_m_median", "{:.4f} m"),
         ("heading_error_deg_median", "{:.2f} deg"),
         ("lane_flips", "{}"),
+        ("first_fix_frame", "{}"),
+        ("first_fix_s", "{:.2f} s"),
+        ("recoveries", "{}"),
         ("false_confidence_rate", "{:.1%}"),
         ("nees_mean", "{:.2f}"),
         ("pitch_error_deg_median", "{:.3f} deg"),

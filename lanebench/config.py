@@ -180,8 +180,8 @@ class InitSettings:
     init_perturbation: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        choices = ("recording", "groundtruth")
-        require(self.init in choices, "localizer.init", f"must be 'recording' or 'groundtruth', got {self.init!r}")
+        choices = ("recording", "groundtruth", "global")
+        require(self.init in choices, "localizer.init", f"must be one of {', '.join(choices)}, got {self.init!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Any
 
 import cv2
 import numpy as np
@@ -88,6 +89,7 @@ class LaneMap:
     classes: np.ndarray  # (H, W) int8: -1 no marking, else LineClass
     stats: MapStats
     tables: dict[LineClass, NearestTable] = field(repr=False)
+    derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)  # built from this map once, by key
 
     @classmethod
     def build(

@@ -112,6 +112,25 @@ def mount_errors(table: pd.DataFrame, rec: Any) -> dict[str, float]:
     return out
 
 
+FIX_STATUSES = ("ok", "degenerate")  # the localizer claims a pose
+
+
+def first_fix(table: pd.DataFrame) -> dict[str, float | int]:
+    """Time to first fix: the first frame whose status claims a pose (frames from the start and seconds;
+    -1 / NaN when none does), and, with ground truth, whether that pose was within the success bounds."""
+    fixed = table["status"].isin(FIX_STATUSES).to_numpy()
+    if not fixed.any():
+        return {"first_fix_frame": -1, "first_fix_s": float("nan")}
+    i = int(np.argmax(fixed))
+    out: dict[str, float | int] = {
+        "first_fix_frame": i,
+        "first_fix_s": float(table["timestamp"].iloc[i] - table["timestamp"].iloc[0]),
+    }
+    if "success" in table:
+        out["first_fix_correct"] = int(bool(table["success"].iloc[i]))
+    return out
+
+
 def summarize(
     table: pd.DataFrame, est: np.ndarray, gt: np.ndarray | None, wall_time_s: float, criteria: SuccessCriteria | None = None
 ) -> dict[str, float | int]:
@@ -131,6 +150,7 @@ def summarize(
         "fps": float(n / wall_time_s) if wall_time_s > 0 else float("nan"),
         "wall_time_s": float(wall_time_s),
     }
+    out.update(first_fix(table))
     for col in [c for c in table.columns if c.startswith("time_") and c.endswith("_ms")]:
         out[f"{col[:-3]}_ms_mean"] = float(table[col].mean())
     if gt is not None:

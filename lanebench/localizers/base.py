@@ -34,6 +34,8 @@ class ViewData:
     roi_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     roi_polygon: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     initial_guesses: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    hypotheses: np.ndarray | None = None  # Hx3 poses a search keeps alive (global initialisation, recovery)
+    hypothesis_weights: np.ndarray | None = None  # (H,) their probabilities
 
 
 @dataclass

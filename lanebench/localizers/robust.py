@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,8 @@ from lanebench.features.segment import grid_downsample
 from lanebench.geometry import compose, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
 from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
+from lanebench.localizers.global_search import GlobalSearch, SearchWindow
+from lanebench.localizers.hypotheses import HypothesisSet
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate
 from lanebench.registration.field import FieldFit, FieldRegistration, FieldSettings, Prior
 
@@ -42,8 +45,13 @@ COLUMNS = (
     "pitch_offset_deg",
     "roll_offset_deg",
     *COVARIANCE_COLUMNS,
+    "n_hypotheses",
+    "best_probability",
 )
 INNOVATION_PROBABILITY = 0.999  # a correction beyond this chi-square quantile disagrees with the prediction
+# Consecutive lost frames before a recovery search: the innovation test alone fails two frames in a row
+# with probability (1 - INNOVATION_PROBABILITY)^2 = 1e-6, so two are no longer chance.
+LOST_FRAMES = 2
 
 
 @dataclass(frozen=True)
@@ -67,6 +75,8 @@ class RobustSettings:
     skip_unknown: bool = True  # drop points the prediction puts in map regions with no information
     min_source_points: int = 30
     min_fit_fraction: float = 0.5  # below this share of points near their marking the frame is lost
+    recovery: bool = True  # search again (around the last pose, then the whole map) after LOST_FRAMES lost frames
+    max_hypotheses: int = 64  # hypotheses a search keeps alive at most (a compute budget)
 
     def validate(self) -> None:
         require(self.motion in tuple(Motion), "localizer.motion", f"must be one of {', '.join(Motion)}, got {self.motion!r}")
@@ -76,6 +86,7 @@ class RobustSettings:
             v = getattr(self, key)
             require(np.isfinite(v) and v > 0, f"localizer.{key}", f"must be a finite number > 0, got {v}")
         require(0 < self.min_fit_fraction < 1, "localizer.min_fit_fraction", "must be in (0, 1)")
+        require(self.max_hypotheses >= 1, "localizer.max_hypotheses", f"must be >= 1, got {self.max_hypotheses}")
         self.odometry_noise.validate("localizer.odometry_noise")
         self.velocity_noise.validate("localizer.velocity_noise")
 
@@ -115,10 +126,16 @@ class RobustLocalizer:
         self._edge = edge_band(self.extractor.roi)
         self.bev_motion = BevMotion(self.extractor.bev.spec, self.extractor.roi)
         self._innovation_limit = float(2.0 * gammaincinv(1.5, INNOVATION_PROBABILITY))  # chi-square quantile, 3 dof
+        self.probability = INNOVATION_PROBABILITY  # a hypothesis search settles at this posterior probability
         self.start(np.zeros(3))
 
-    def start(self, pose: np.ndarray) -> None:
+    def start(self, pose: np.ndarray | None) -> None:
+        """Reset to a first pose; None: no pose at all, the first frames search the whole map."""
         s = self.settings
+        self.search: HypothesisSet | None = None if pose is not None else HypothesisSet(self, self.global_search)
+        self._lost_run = 0
+        self.recoveries = 0
+        pose = np.zeros(3) if pose is None else pose
         self._pose = np.asarray(pose, dtype=np.float64).copy()
         self._cov = np.diag([s.init_sigma_xy**2] * 2 + [np.radians(s.init_sigma_yaw_deg) ** 2])
         self._mount = np.zeros(2)
@@ -130,8 +147,9 @@ class RobustLocalizer:
 
     # ------------------------------------------------------------------ per frame
 
-    def measurement(self, feats: Any, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        """(points, classes, number skipped in unknown map regions) of one frame, evenly subsampled."""
+    def measurement(self, feats: Any, predicted: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
+        """(points, classes, number skipped in unknown map regions) of one frame, evenly subsampled
+        (`predicted` None: no pose yet, nothing skipped)."""
         pts = feats.points
         if len(pts) == 0:
             return pts, np.zeros(0, np.int8), 0
@@ -141,7 +159,7 @@ class RobustLocalizer:
             cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
         pts, cls = grid_downsample(pts, cls, self.cell)
         skipped = 0
-        if self.settings.skip_unknown and self.unknown is not None:
+        if self.settings.skip_unknown and self.unknown is not None and predicted is not None:
             out = self.unknown.covers(transform_points(predicted, pts))
             skipped = int(out.sum())
             pts, cls = pts[~out], cls[~out]
@@ -193,6 +211,8 @@ class RobustLocalizer:
         return min(range(len(fits)), key=lambda j: fits[j].cost)
 
     def update(self, frame: FrameInput) -> Estimate:
+        if self.search is not None:
+            return self._searching(frame)
         t0 = time.perf_counter()
         s = self.settings
         dt = 0.0 if self._last_t is None else frame.timestamp - self._last_t
@@ -255,7 +275,60 @@ class RobustLocalizer:
             **covariance_columns(cov),
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
+        self._watch(status)
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
+
+    # ------------------------------------------------------------------ global initialisation and recovery
+
+    @cached_property
+    def global_search(self) -> GlobalSearch:
+        """Branch and bound over this map's likelihood grids (built on first use, kept on the LaneMap)."""
+        spec = self.extractor.bev.spec
+        reach = float(np.hypot(max(abs(spec.x_min), abs(spec.x_max)), max(abs(spec.y_min), abs(spec.y_max))))
+        period = self.lanemap.stats.dash_period
+        separation = 0.5 * min(self.lane_width, period if period is not None else self.lane_width)
+        f = self.field.settings
+        mask = self.unknown.mask if self.unknown is not None else None
+        return GlobalSearch.for_map(self.lanemap, f.sigma, f.gate, reach, separation, mask)
+
+    @property
+    def view_lever(self) -> float:
+        """Distance to the middle of the view: a heading change moves the points there by this many metres per radian."""
+        spec = self.extractor.bev.spec
+        return 0.5 * (spec.x_min + spec.x_max)
+
+    def _watch(self, status: str) -> None:
+        """Count lost frames; after LOST_FRAMES in a row, search a window around the dead-reckoned pose (its
+        3-sigma spread, at least the camera's view; the heading as far as that moves the farthest point), then
+        the whole map if nothing there fits."""
+        self._lost_run = self._lost_run + 1 if status == "lost" else 0
+        if not (self.settings.recovery and self._lost_run >= LOST_FRAMES):
+            return
+        spec = self.extractor.bev.spec
+        radius = max(3.0 * float(np.sqrt(np.linalg.eigvalsh(self._cov[:2, :2])[-1])), spec.x_max - spec.x_min)
+        radius_yaw = max(3.0 * float(np.sqrt(self._cov[2, 2])), radius / self.global_search.max_range)
+        self.search = HypothesisSet(self, self.global_search, SearchWindow(self._pose.copy(), radius, min(radius_yaw, np.pi)))
+        self.recoveries += 1
+        self._lost_run = 0
+
+    def _searching(self, frame: FrameInput) -> Estimate:
+        """A frame while hypotheses compete; when one dominates, tracking resumes from it."""
+        assert self.search is not None
+        dt = 0.0 if self._last_t is None else frame.timestamp - self._last_t
+        est, winner = self.search.update(frame, dt)
+        self._last_t = frame.timestamp
+        self._resolved = self.motion.resolve(frame.odometry_step is not None)
+        if winner is None or frame.features is None:
+            self._pose = est.pose.copy()
+            return est
+        self._pose, self._cov, self.motion, self._first = winner.pose.copy(), winner.cov.copy(), winner.motion, False
+        self._previous_bev = frame.features.bev
+        lever = float(np.sqrt(np.mean(np.sum(est.view.source_vehicle**2, axis=1))))
+        est.status, _ = self._health(winner.fit, winner.cov, 0.0, lever)
+        est.covariance = winner.cov.copy()
+        est.numbers.update(covariance_columns(winner.cov))
+        self.search = None
+        return est
 
     def mount_observable(self, pts: np.ndarray) -> bool:
         """Whether this frame's cloud can show the camera's pitch and roll (two lines side by side)."""
@@ -312,4 +385,9 @@ class RobustLocalizer:
         )
 
     def summary(self) -> dict[str, Any]:
-        return {"motion": str(self._resolved), "mount": self.settings.mount, **self.lanemap.summary()}
+        return {
+            "motion": str(self._resolved),
+            "mount": self.settings.mount,
+            "recoveries": self.recoveries,
+            **self.lanemap.summary(),
+        }
