@@ -60,7 +60,7 @@ def view(lanemap: LaneMap, paint: np.ndarray, pose: np.ndarray) -> tuple[np.ndar
 
 
 def searcher(lanemap: LaneMap) -> GlobalSearch:
-    return GlobalSearch.for_map(lanemap, sigma=0.008, gate=LANE / 4, max_range=1.25, separation=LANE / 2)
+    return GlobalSearch.for_map(lanemap, sigma=0.008, gate=LANE / 4, max_range=1.25, separation=LANE / 2, road=LANE)
 
 
 def test_branch_and_bound_equals_exhaustive_search() -> None:
@@ -75,11 +75,14 @@ def test_branch_and_bound_equals_exhaustive_search() -> None:
     ranges = g.cell_range(window)
     leaves, scored = branch_and_bound(g, offsets, ranges, 0)
     a, ix, iy = np.meshgrid(np.arange(len(angles)), np.arange(*ranges[:2]), np.arange(*ranges[2:]), indexing="ij")
-    brute = g.score(offsets, 0, a.reshape(-1), ix.reshape(-1), iy.reshape(-1))
+    a, ix, iy = (v.reshape(-1) for v in (a, ix, iy))
+    on_road = g.road[0][iy, ix]  # the search places the vehicle within a lane width of a marking; so does this
+    a, ix, iy = a[on_road], ix[on_road], iy[on_road]
+    brute = g.score(offsets, 0, a, ix, iy)
     assert leaves[:, 3].max() == brute.max()  # the same best score, to the quantum
     assert scored < 0.5 * brute.size  # and the bound pruned most of the lattice
     best = np.flatnonzero(brute == brute.max())
-    poses = g.pose(angles, a.reshape(-1)[best], ix.reshape(-1)[best], iy.reshape(-1)[best])
+    poses = g.pose(angles, a[best], ix[best], iy[best])
     assert np.hypot(*(poses[0, :2] - truth[:2])) < 2 * g.cell
 
 

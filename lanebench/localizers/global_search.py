@@ -84,6 +84,7 @@ class LikelihoodGrids:
     pad: int  # cells of zero padding on each side (points beyond the map find nothing)
     levels: list[np.ndarray]  # level L: flat uint8 of the 3 stacked (NY, NX) padded class grids, 2^L pooled
     unit: float  # score per quantum
+    road: list[np.ndarray]  # level L: (ny + 2^depth, nx + 2^depth) bool, some vehicle cell of the block may be used
 
     @property
     def depth(self) -> int:
@@ -95,11 +96,18 @@ class LikelihoodGrids:
 
     @classmethod
     def build(
-        cls, lanemap: LaneMap, model: GridModel, cell: float, max_range: float, unknown: np.ndarray | None = None
+        cls,
+        lanemap: LaneMap,
+        model: GridModel,
+        cell: float,
+        max_range: float,
+        unknown: np.ndarray | None = None,
+        road: float | None = None,
     ) -> LikelihoodGrids:
         """Grids at `cell` (a whole number of map pixels) for clouds reaching `max_range` metres; the top level
         blocks are about as wide as that reach. Map pixels in `unknown` (bool raster: saturated glare) get the
-        full gain: there the map cannot rule a marking out, and the bound must stay a bound."""
+        full gain: there the map cannot rule a marking out, and the bound must stay a bound. With `road`, the
+        vehicle is only placed within that many metres of some marking (a car drives in a lane)."""
         info = lanemap.info
         f = max(1, round(cell / info.resolution))
         cell = f * info.resolution
@@ -113,6 +121,7 @@ class LikelihoodGrids:
         v = info.origin[1] + (h - np.arange(h) - 0.5) * info.resolution
         base = np.zeros((3, NY, NX), np.uint8)
         rows = max(1, (1 << 20) // (w * f)) * f  # map rows per block (bounded memory on large maps)
+        near = np.zeros((ny * f, nx * f), bool)
         for c in LineClass:
             t = lanemap.tables[c]
             g = np.zeros((ny * f, nx * f), np.uint8)  # map pixels, rows from the top
@@ -122,6 +131,8 @@ class LikelihoodGrids:
                 d = np.hypot(q[..., 0] - u[None, :], q[..., 1] - v[r0 : r0 + rows, None])
                 d[lab == 0] = np.inf
                 g[r0 : r0 + len(lab), :w] = np.rint(model.gain(d) / vmax * QUANTA).astype(np.uint8)
+                if c == LineClass.UNKNOWN:  # every marking
+                    near[r0 : r0 + len(lab), :w] = d <= (road if road is not None else np.inf)
             if unknown is not None:
                 g[:h, :w][unknown] = QUANTA
             pooled = g.reshape(ny, f, nx, f).max(axis=(1, 3))[::-1]  # to the cell; rows now run along +y
@@ -129,17 +140,29 @@ class LikelihoodGrids:
         levels = [base]
         for level in range(1, depth + 1):
             levels.append(np.stack([_pool(levels[-1][k], 1 << level) for k in range(3)]))
+        allowed = np.zeros((ny + (1 << depth), nx + (1 << depth)), np.uint8)
+        allowed[:ny, :nx] = near.reshape(ny, f, nx, f).max(axis=(1, 3))[::-1]
+        road_levels = [allowed]
+        for level in range(1, depth + 1):
+            road_levels.append(_pool(road_levels[-1], 1 << level))
         origin = np.array([info.origin[0], info.origin[1] + h * info.resolution - ny * cell])
-        return cls(model, cell, origin, (ny, nx), pad, [lv.reshape(-1) for lv in levels], vmax / QUANTA)
+        flat = [lv.reshape(-1) for lv in levels]
+        return cls(model, cell, origin, (ny, nx), pad, flat, vmax / QUANTA, [r > 0 for r in road_levels])
 
     @classmethod
     def of(
-        cls, lanemap: LaneMap, model: GridModel, cell: float, max_range: float, unknown: np.ndarray | None = None
+        cls,
+        lanemap: LaneMap,
+        model: GridModel,
+        cell: float,
+        max_range: float,
+        unknown: np.ndarray | None = None,
+        road: float | None = None,
     ) -> LikelihoodGrids:
         """The grids of this map for this model, built on first use and kept on the LaneMap."""
-        key = ("likelihood_grids", model, round(cell, 9), round(max_range, 6), unknown is not None)
+        key = ("likelihood_grids", model, round(cell, 9), round(max_range, 6), unknown is not None, road)
         if key not in lanemap.derived:
-            lanemap.derived[key] = cls.build(lanemap, model, cell, max_range, unknown)
+            lanemap.derived[key] = cls.build(lanemap, model, cell, max_range, unknown, road)
         return lanemap.derived[key]
 
     # ------------------------------------------------------------------ scoring
@@ -206,6 +229,8 @@ def branch_and_bound(
     a = np.repeat(np.arange(n_angles), gx.size)
     ix = np.tile(gx.reshape(-1), n_angles)
     iy = np.tile(gy.reshape(-1), n_angles)
+    on = grids.road[top][iy, ix]
+    a, ix, iy = a[on], ix[on], iy[on]
     level = np.full(len(a), top, np.int64)
     s = grids.score(offsets, top, a, ix, iy)
     scored = len(a)
@@ -229,6 +254,7 @@ def branch_and_bound(
             cx = np.repeat(pix[m], 4) + np.tile([0, half, 0, half], int(m.sum()))
             cy = np.repeat(piy[m], 4) + np.tile([0, 0, half, half], int(m.sum()))
             inside = (cx < ix1) & (cy < iy1)
+            inside[inside] = grids.road[int(lv) - 1][cy[inside], cx[inside]]
             ca, cx, cy = ca[inside], cx[inside], cy[inside]
             cs = grids.score(offsets, int(lv) - 1, ca, cx, cy)
             scored += len(ca)
@@ -271,20 +297,29 @@ class GlobalSearch:
     max_range: float  # farthest point any cloud may have (metres): the BEV's reach
     separation: float  # poses closer than this are one hypothesis (metres)
     unknown: np.ndarray | None = None  # bool map raster of regions without information (glare)
+    road: float | None = None  # the vehicle stays within this many metres of a marking (None: anywhere)
 
     def __post_init__(self) -> None:
-        self.grids = LikelihoodGrids.of(self.lanemap, self.model, self.cell, self.max_range, self.unknown)
+        self.grids = LikelihoodGrids.of(self.lanemap, self.model, self.cell, self.max_range, self.unknown, self.road)
 
     @classmethod
     def for_map(
-        cls, lanemap: LaneMap, sigma: float, gate: float, max_range: float, separation: float, unknown: np.ndarray | None = None
+        cls,
+        lanemap: LaneMap,
+        sigma: float,
+        gate: float,
+        max_range: float,
+        separation: float,
+        unknown: np.ndarray | None = None,
+        road: float | None = None,
     ) -> GlobalSearch:
         """The search on a map, everything from its paint: grid cell half a marking width (a whole number of map
         pixels), one point per marking width (independent measurements: correlation 1), the field's Cauchy
         scale `sigma` widened by half a cell (the farthest a lattice pose lies from the truth)."""
         w, res = lanemap.stats.marking_width, lanemap.info.resolution
         cell = max(1, round(w / 2 / res)) * res
-        return cls(lanemap, GridModel(float(np.hypot(sigma, cell / 2)), gate, 1.0), cell, w, max_range, separation, unknown)
+        model = GridModel(float(np.hypot(sigma, cell / 2)), gate, 1.0)
+        return cls(lanemap, model, cell, w, max_range, separation, unknown, road)
 
     def thin(self, points: np.ndarray, classes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The cloud as the search scores it: one point (and its class) per `spacing` square."""

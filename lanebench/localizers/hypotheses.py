@@ -22,7 +22,8 @@ mixture (weights exp(-excess)).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -31,7 +32,7 @@ from lanebench.geometry import transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
 from lanebench.localizers.motion import Motion, MotionModel, propagate
-from lanebench.registration.field import FieldFit
+from lanebench.registration.field import FieldFit, FieldRegistration
 
 if TYPE_CHECKING:
     from lanebench.localizers.robust import RobustLocalizer
@@ -66,6 +67,12 @@ class HypothesisSet:
     def probability(self) -> float:
         return self.loc.probability
 
+    @cached_property
+    def field(self) -> FieldRegistration:
+        """The tracker's field registration on the thinned cloud: every point is its own measurement."""
+        f = self.loc.field
+        return replace(f, settings=replace(f.settings, correlation=self.search.model.correlation))
+
     def _points(self, pts: np.ndarray, cls: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The frame's points minus those this pose puts in unknown map regions."""
         loc = self.loc
@@ -78,18 +85,18 @@ class HypothesisSet:
         loc = self.loc
         p, c = self._points(pts, cls, pose)
         prior = loc.registration_prior(pose) if prior_cov is None else loc._prior(pose, prior_cov, dt)
-        return loc.field.fit(p, c, np.r_[pose, prior.mean[3:]], prior, free_mount=False)
+        free = loc.field.estimate_mount and loc.mount_observable(p)  # the camera's pitch and roll belong to the image
+        return self.field.fit(p, c, np.r_[pose, prior.mean[3:]], prior, free_mount=free)
 
     def _start(self, pts: np.ndarray, cls: np.ndarray, timestamp: float) -> None:
-        """Search this frame (window first, then the whole map if nothing there fits) and seed the tracks."""
+        """Search this frame's thinned cloud (window first, then the whole map if nothing there fits) and seed
+        the tracks."""
         loc = self.loc
-        thin, thin_cls = self.search.thin(pts, cls)
         windows = [self.window, None] if self.window is not None else [None]
         for window in windows:
             t0 = time.perf_counter()
-            hits = self.search.search(
-                thin, thin_cls, self.search.margin(len(thin), self.probability), loc.settings.max_hypotheses, window
-            )
+            margin = self.search.margin(len(pts), self.probability)
+            hits = self.search.search(pts, cls, margin, loc.settings.max_hypotheses, window)
             self.search_time_s += time.perf_counter() - t0
             self.searches += 1
             self.window = window
@@ -136,7 +143,7 @@ class HypothesisSet:
         feats = frame.features
         if feats is None:
             return self._report(frame, np.zeros((0, 2)), "unreadable", t0), None
-        pts, cls, _ = loc.measurement(feats, None)
+        pts, cls = self.search.thin(*loc.measurement(feats, None)[:2])  # one point per marking width, as searched
         if len(pts) < loc.settings.min_source_points:
             self._previous_bev = feats.bev
             return self._report(frame, pts, "searching", t0), None
@@ -167,7 +174,7 @@ class HypothesisSet:
         if not self.tracks:  # nothing fits: search the whole map again on the next frame
             self.window = None
             return self._report(frame, pts, "searching", t0), None
-        margin = self.search.margin(len(self.search.thin(pts, cls)[0]), self.probability)
+        margin = self.search.margin(len(pts), self.probability)
         least = min(t.excess for t in self.tracks)
         for t in self.tracks:
             t.excess -= least

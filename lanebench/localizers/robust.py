@@ -289,7 +289,8 @@ class RobustLocalizer:
         separation = 0.5 * min(self.lane_width, period if period is not None else self.lane_width)
         f = self.field.settings
         mask = self.unknown.mask if self.unknown is not None else None
-        return GlobalSearch.for_map(self.lanemap, f.sigma, f.gate, reach, separation, mask)
+        # a car drives in a lane: its origin is within a lane width of some marking
+        return GlobalSearch.for_map(self.lanemap, f.sigma, f.gate, reach, separation, mask, road=self.lane_width)
 
     @property
     def view_lever(self) -> float:

@@ -1,0 +1,238 @@
+"""Global initialisation and kidnapped-vehicle recovery of the robust tracker on every built-in track.
+
+Starts: the robust tracker with `init=global` (no pose at all) from start frames spread over the lap,
+with odometry and with constant velocity, each for a short run. Per start: the frame of the first fix
+(status ok / degenerate), whether it was correct (< 5 cm, < 2°), the first correct fix within 10 frames,
+false confidence (a frame claimed ok / degenerate more than 10 cm off), and whether the global search of
+the first frame kept the true pose among its hypotheses (its recall). Kidnap: recordings spliced by
+`lanebench.splice` (the camera jumps a third of a lap on, odometry keeps counting), the tracker started at the
+true pose with odometry: frames until the jump is flagged (lost / searching), until a correct fix again.
+`trefoil` was not seen in development. Writes results/global.md, global.csv, global_kidnap.csv, global.png.
+
+    python experiments/global.py            # 20 starts and 20 kidnaps per track (long)
+    python experiments/global.py --starts 6 --kidnaps 6 --frames 30   # the reduced run
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import command, parser, runs_dir, save_figure, spread_frames
+
+from lanebench.config import compose
+from lanebench.geometry import relative, wrap_angle
+from lanebench.localizers import FrameInput
+from lanebench.pipeline import Pipeline, build_pipeline
+from lanebench.recording import Recording, load_recording
+from lanebench.splice import splice_recording
+
+TRACKS = ("oval", "kidney", "rectangle")
+UNSEEN = ("trefoil",)
+MOTIONS = ("odometry", "constant_velocity")
+FIXED = ("ok", "degenerate")
+POSITION_M, HEADING_DEG = 0.05, 2.0  # the issue's bar for a correct pose
+FALSE_M = 0.10  # claimed but farther off than this: false confidence (metrics.success.false_confidence_m)
+WITHIN = 10  # frames
+
+
+def errors(pose: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    return float(np.hypot(*(pose[:2] - truth[:2]))), float(abs(np.degrees(wrap_angle(pose[2] - truth[2]))))
+
+
+def drive(pipe: Pipeline, rec: Recording, motion: str, frames: range, start: np.ndarray | None, cache: dict) -> list[dict]:
+    """One run of the robust tracker over `frames` of `rec` (features cached by frame), one row per frame."""
+    loc = pipe.robust(motion=motion)
+    loc.start(start)
+    rows = []
+    for i in frames:
+        if (rec.root, i) not in cache:
+            cache[(rec.root, i)] = pipe.extractor.extract(rec.image(i))
+        odo = relative(rec.odometry.pose(i - 1), rec.odometry.pose(i)) if i > frames[0] and rec.odometry is not None else None
+        est = loc.update(FrameInput(i, float(rec.timestamps[i]), cache[(rec.root, i)], odo))
+        truth = rec.groundtruth.pose(i)
+        pos, head = errors(est.pose, truth)
+        hyp = est.view.hypotheses
+        near = np.inf
+        if hyp is not None and len(hyp):
+            near = float(np.min(np.hypot(hyp[:, 0] - truth[0], hyp[:, 1] - truth[1])))
+        rows.append(
+            {
+                "frame": i,
+                "status": est.status,
+                "pos": pos,
+                "head": head,
+                "correct": pos < POSITION_M and head < HEADING_DEG,
+                "hypotheses": len(hyp) if hyp is not None else 0,
+                "truth_kept": near < POSITION_M,
+                "ms": est.register_time_s * 1e3,
+                "recoveries": loc.recoveries,
+            }
+        )
+    return rows
+
+
+def start_row(rows: list[dict]) -> dict:
+    t = pd.DataFrame(rows)
+    fixed = t.status.isin(FIXED).to_numpy()
+    first = int(np.argmax(fixed)) if fixed.any() else -1
+    good = (fixed & t.correct.to_numpy()).nonzero()[0]
+    return {
+        "first fix frame": first,
+        "first fix correct": bool(first >= 0 and t.correct.iloc[first]),
+        "correct within 10": bool(len(good) and good[0] < WITHIN),
+        "correct by end": bool(len(good)),
+        "false confidence frames": int((fixed & (t.pos > FALSE_M).to_numpy()).sum()),
+        "truth among first hypotheses": bool(t.truth_kept.iloc[0]),
+        "hypotheses at start": int(t.hypotheses.iloc[0]),
+        "first frame ms": float(t.ms.iloc[0]),
+        "searching ms/frame": float(t.ms[t.status == "searching"].iloc[1:].median())
+        if (t.status == "searching").sum() > 1
+        else np.nan,
+    }
+
+
+def kidnap_row(rows: list[dict], jump: int) -> dict:
+    t = pd.DataFrame(rows).iloc[jump:].reset_index(drop=True)
+    flagged = (~t.status.isin(FIXED)).to_numpy()
+    good = (t.status.isin(FIXED) & t.correct).to_numpy() & (np.cumsum(flagged) > 0)  # correct again after the flag
+    return {
+        "flagged after frames": int(np.argmax(flagged)) if flagged.any() else -1,
+        "recovered after frames": int(np.argmax(good)) if good.any() else -1,
+        "recovered within 10": bool(good[:WITHIN].any()),
+        "recovered by end": bool(good.any()),
+        "false confidence frames": int((t.status.isin(FIXED) & (t.pos > FALSE_M)).sum()),
+        "recoveries": int(t.recoveries.iloc[-1]),
+    }
+
+
+def main() -> None:
+    p = parser(__doc__, "outputs/experiments/global")
+    p.add_argument("--starts", type=int, default=20, help="start frames per track")
+    p.add_argument("--kidnaps", type=int, default=20, help="kidnap trials per track")
+    p.add_argument("--frames", type=int, default=40, help="frames per start / after each jump")
+    args = p.parse_args()
+    if args.smoke:
+        args.starts, args.kidnaps, args.frames = 2, 2, 8
+    runs = runs_dir(args, "global")
+    tracks = (TRACKS[0], *UNSEEN) if args.smoke else TRACKS + UNSEEN
+    starts, kidnaps = [], []
+    for track in tracks:
+        pipe = build_pipeline(compose(["localizer=robust", f"dataset.world.track={track}", "logging.progress=false"]))
+        rec = pipe.recording
+        n = len(rec) - args.frames - 1
+        cache: dict = {}
+        for motion in MOTIONS:
+            for s in spread_frames(n, args.starts):
+                rows = drive(pipe, rec, motion, range(s, s + args.frames), None, cache)
+                starts.append({"track": track, "unseen": track in UNSEEN, "motion": motion, "start": s, **start_row(rows)})
+                r = starts[-1]
+                print(
+                    f"{track:9s} {motion:17s} start {s:4d} first fix {r['first fix frame']:3d} correct<10 {r['correct within 10']}",
+                    flush=True,
+                )
+        before = 20
+        for a in spread_frames(n - before, args.kidnaps):
+            b = (a + before + len(rec) // 3) % (len(rec) - args.frames - 1)  # a third of a lap on (half is symmetric)
+            b = max(b, 1)
+            folder = runs / "kidnap" / f"{track}-{a}-{b}"
+            if not (folder / "dataset.yaml").is_file():
+                splice_recording(rec.root, folder, (a, a + before), (b, b + args.frames))
+            spliced = load_recording(folder)
+            rows = drive(pipe, spliced, "odometry", range(len(spliced)), spliced.initial_pose, {})
+            kidnaps.append({"track": track, "unseen": track in UNSEEN, "from": a + before, "to": b, **kidnap_row(rows, before)})
+            r = kidnaps[-1]
+            print(
+                f"{track:9s} kidnap {a + before:4d} -> {b:4d} flagged {r['flagged after frames']} recovered {r['recovered after frames']}",
+                flush=True,
+            )
+    st, kd = pd.DataFrame(starts), pd.DataFrame(kidnaps)
+    args.out.mkdir(parents=True, exist_ok=True)
+    st.to_csv(args.out / "global.csv", index=False)
+    kd.to_csv(args.out / "global_kidnap.csv", index=False)
+    summary = (
+        st.groupby(["track", "motion"], sort=False)
+        .agg(
+            starts=("start", "size"),
+            correct_within_10=("correct within 10", "mean"),
+            correct_by_end=("correct by end", "mean"),
+            first_fix_correct=("first fix correct", "mean"),
+            fixed_at_all=("first fix frame", lambda x: float((x >= 0).mean())),
+            false_confidence_starts=("false confidence frames", lambda x: float((x > 0).mean())),
+            truth_in_hypotheses=("truth among first hypotheses", "mean"),
+            hypotheses_median=("hypotheses at start", "median"),
+            first_frame_ms=("first frame ms", "median"),
+            searching_ms=("searching ms/frame", "median"),
+        )
+        .reset_index()
+    )
+    ksum = (
+        kd.groupby("track", sort=False)
+        .agg(
+            trials=("from", "size"),
+            flagged=("flagged after frames", lambda x: float((x >= 0).mean())),
+            flagged_median_frames=("flagged after frames", lambda x: float(np.median(x[x >= 0])) if (x >= 0).any() else np.nan),
+            recovered_within_10=("recovered within 10", "mean"),
+            recovered_by_end=("recovered by end", "mean"),
+            false_confidence_trials=("false confidence frames", lambda x: float((x > 0).mean())),
+        )
+        .reset_index()
+    )
+    timing = args.out / "global_search_timing.md"
+    notes = (
+        f"{args.starts} start frames per track spread over the lap, {args.frames} frames each (30 fps, 0.5 m/s), "
+        f"init=global; correct = < {POSITION_M * 100:.0f} cm and < {HEADING_DEG:g}°; false confidence = a frame "
+        f"claimed ok / degenerate more than {FALSE_M * 100:.0f} cm off; truth in hypotheses = the first frame's "
+        "search kept a hypothesis within 5 cm of the true pose. Times: wall ms on one core of a shared, loaded machine. "
+        f"Kidnap: {args.kidnaps} trials per track, 20 frames tracked from the true pose with odometry, then the "
+        f"camera jumps a third of a lap on ({args.frames} frames more) while odometry keeps counting."
+    )
+    body = [
+        f"Regenerate: `{command('global.py', args, f'--starts {args.starts} --kidnaps {args.kidnaps} --frames {args.frames}')}`",
+        notes,
+        "## Global initialisation",
+        summary.to_markdown(index=False, floatfmt=".3g"),
+        "## Kidnapped vehicle",
+        ksum.to_markdown(index=False, floatfmt=".3g"),
+    ]
+    if timing.is_file():
+        body += ["## One global search against the map area", timing.read_text()]
+    (args.out / "global.md").write_text("\n\n".join(body) + "\n")
+    plot(summary, ksum, args.out / "global.png")
+
+
+def plot(summary: pd.DataFrame, ksum: pd.DataFrame, path: Path) -> None:
+    fig, axes = plt.subplots(1, 2, figsize=(12, 3.8))
+    tracks = list(dict.fromkeys(summary.track))
+    x = np.arange(len(tracks))
+    for k, motion in enumerate(MOTIONS):
+        sub = summary[summary.motion == motion].set_index("track").reindex(tracks)
+        axes[0].bar(x + (k - 0.5) * 0.4, sub.correct_by_end, 0.4, alpha=0.35, color=f"C{k}")
+        axes[0].bar(
+            x + (k - 0.5) * 0.4,
+            sub.correct_within_10,
+            0.4,
+            color=f"C{k}",
+            label=f"{motion}: within 10 frames (light: by the end)",
+        )
+    axes[0].set_xticks(x, [t + (" (unseen)" if t in UNSEEN else "") for t in tracks])
+    axes[0].set_ylim(0, 1.02)
+    axes[0].set_title("init=global: starts with a correct fix")
+    axes[0].legend(fontsize=7)
+    kt = list(ksum.track)
+    axes[1].bar(np.arange(len(kt)) - 0.2, ksum.flagged, 0.4, label="jump flagged")
+    axes[1].bar(np.arange(len(kt)) + 0.2, ksum.recovered_by_end, 0.4, label="correct fix again")
+    axes[1].set_xticks(np.arange(len(kt)), kt)
+    axes[1].set_ylim(0, 1.02)
+    axes[1].set_title("kidnapped vehicle")
+    axes[1].legend(fontsize=7)
+    save_figure(fig, path)
+
+
+if __name__ == "__main__":
+    main()
