@@ -1,8 +1,10 @@
 """Time one global search (branch and bound over the whole map, every heading) against the map's area.
 
 The default recording's map (oval, 5 mm pixels) is tiled 1x1, 2x1, 2x2 and 4x4 (1x, 2x, 4x and 16x its
-area); each size is searched with the clouds of a few frames (median wall time of the search alone, and
-the one-off grid build). One core; say whether the machine was loaded when quoting the numbers.
+area); each size is searched with the clouds of a few frames: CPU seconds of the search alone (one thread,
+so one core's time even when other work shares the machine) and its wall time, and the one-off grid build.
+Tiling repeats the track, so every tile adds its own copies of every hypothesis: the worst case for
+branch and bound (a map of one long, varied road would prune better).
 
     python benchmarks/global_search.py [--frames 5] [--out results/global_search_timing.md]
 """
@@ -44,16 +46,17 @@ def main() -> None:
         info = replace(base, height=base.height * ty, width=base.width * tx)
         mask = np.tile(pipe.aerial.mask, (ty, tx))
         lanemap = LaneMap.build(mask, info, np.tile(pipe.aerial.glare, (ty, tx)))
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         ref = loc.global_search
         gs = GlobalSearch.for_map(lanemap, f.sigma, f.gate, ref.max_range, ref.separation, road=ref.road)
-        build = time.perf_counter() - t0
-        times, scored = [], []
+        build = time.process_time() - t0
+        times, walls, scored = [], [], []
         for pts, cls in clouds:
             thin, tc = gs.thin(pts, cls)
-            t0 = time.perf_counter()
+            t0, w0 = time.process_time(), time.perf_counter()
             r = gs.search(thin, tc, gs.margin(len(thin), loc.probability), loc.settings.max_hypotheses)
-            times.append(time.perf_counter() - t0)
+            times.append(time.process_time() - t0)
+            walls.append(time.perf_counter() - w0)
             scored.append(r.n_scored)
         w, h = info.width * info.resolution, info.height * info.resolution
         rows.append(
@@ -62,9 +65,10 @@ def main() -> None:
                 "area m2": w * h,
                 "area x": tx * ty,
                 "pixels (5 mm)": info.width * info.height,
-                "grid build s": build,
-                "search s (median)": float(np.median(times)),
-                "search s (max)": float(np.max(times)),
+                "grid build CPU s": build,
+                "search CPU s (median)": float(np.median(times)),
+                "search CPU s (max)": float(np.max(times)),
+                "search wall s (median)": float(np.median(walls)),
                 "nodes scored (median)": int(np.median(scored)),
             }
         )

@@ -45,6 +45,16 @@ def errors(pose: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     return float(np.hypot(*(pose[:2] - truth[:2]))), float(abs(np.degrees(wrap_angle(pose[2] - truth[2]))))
 
 
+def cached_drive(path: Path, *args: object) -> list[dict]:
+    """`drive`, its rows kept in `path` (CSV) so that an interrupted experiment resumes."""
+    if path.is_file():
+        return pd.read_csv(path).to_dict("records")
+    rows = drive(*args)  # type: ignore[arg-type]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(rows).to_csv(path, index=False)
+    return rows
+
+
 def drive(pipe: Pipeline, rec: Recording, motion: str, frames: range, start: np.ndarray | None, cache: dict) -> list[dict]:
     """One run of the robust tracker over `frames` of `rec` (features cached by frame), one row per frame."""
     loc = pipe.robust(motion=motion)
@@ -129,11 +139,13 @@ def main() -> None:
         cache: dict = {}
         for motion in MOTIONS:
             for s in spread_frames(n, args.starts):
-                rows = drive(pipe, rec, motion, range(s, s + args.frames), None, cache)
+                path = runs / "starts" / f"{track}-{motion}-{s}-{args.frames}.csv"
+                rows = cached_drive(path, pipe, rec, motion, range(s, s + args.frames), None, cache)
                 starts.append({"track": track, "unseen": track in UNSEEN, "motion": motion, "start": s, **start_row(rows)})
                 r = starts[-1]
                 print(
-                    f"{track:9s} {motion:17s} start {s:4d} first fix {r['first fix frame']:3d} correct<10 {r['correct within 10']}",
+                    f"{track:9s} {motion:17s} start {s:4d} first fix {r['first fix frame']:3d} "
+                    f"correct within 10: {r['correct within 10']}",
                     flush=True,
                 )
         before = 20
@@ -144,11 +156,12 @@ def main() -> None:
             if not (folder / "dataset.yaml").is_file():
                 splice_recording(rec.root, folder, (a, a + before), (b, b + args.frames))
             spliced = load_recording(folder)
-            rows = drive(pipe, spliced, "odometry", range(len(spliced)), spliced.initial_pose, {})
+            rows = cached_drive(folder / "rows.csv", pipe, spliced, "odometry", range(len(spliced)), spliced.initial_pose, {})
             kidnaps.append({"track": track, "unseen": track in UNSEEN, "from": a + before, "to": b, **kidnap_row(rows, before)})
             r = kidnaps[-1]
             print(
-                f"{track:9s} kidnap {a + before:4d} -> {b:4d} flagged {r['flagged after frames']} recovered {r['recovered after frames']}",
+                f"{track:9s} kidnap {a + before:4d} -> {b:4d} flagged after {r['flagged after frames']} "
+                f"recovered after {r['recovered after frames']}",
                 flush=True,
             )
     st, kd = pd.DataFrame(starts), pd.DataFrame(kidnaps)

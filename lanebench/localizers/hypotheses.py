@@ -212,7 +212,14 @@ class HypothesisSet:
         }
         if fit is not None:
             numbers.update(
-                {"nn_rmse_m": fit.rms, "inlier_rmse_m": fit.rms, "fitness": fit.inlier_fraction, "iterations": fit.iterations}
+                {
+                    "nn_rmse_m": fit.rms,
+                    "inlier_rmse_m": fit.rms,
+                    "fitness": fit.inlier_fraction,
+                    "iterations": fit.iterations,
+                    "pitch_offset_deg": float(np.degrees(fit.mount[0])),
+                    "roll_offset_deg": float(np.degrees(fit.mount[1])),
+                }
             )
         view = ViewData(
             pts if fit is None else loc.field.mount.apply(pts, fit.mount), hypotheses=poses, hypothesis_weights=weights
