@@ -6,16 +6,19 @@ is kept alive as a robust-tracker state: propagated with the same motion model (
 velocity seeded by the floor texture's motion), registered on the likelihood field under its own
 motion prior, its points in unknown map regions skipped at its own pose. Its evidence is the frame's
 negative log posterior (field cost + prior cost: the prior cost is what punishes a hypothesis whose
-motion disagrees with its view) above the best hypothesis's, summed over frames: the first in full,
-later ones scaled by the share of the camera's view that is new since the last frame (consecutive frames
-see the same paint, clutter and map defects again; only once the view has renewed is the evidence new).
-A hypothesis dies when its markings stop fitting (the health monitor's fit fraction) or when its summed
+motion disagrees with its view) above the best hypothesis's, summed over frames, each scaled by the
+share of the camera's view that is new since the last frame: consecutive frames see the same paint,
+clutter and map defects again, so one view counts once, however many frames see it (the first frame
+has already selected the hypotheses, within the search's margin). One frame alone can mislead by more
+than the margin: a box or a worn dash in view can make a wrong pose fit better than the true one. A
+hypothesis dies when its markings stop fitting (the health monitor's fit fraction) or when its summed
 excess passes the search's margin: the log-odds of the innovation test's probability plus what a
 quarter marking width of misplacement costs every point (closer than that, the map's paint cannot tell
-two poses apart). One hypothesis dominates when it is the only one left, or when its posterior
-probability reaches the innovation test's probability after the car has driven one view length since
-the search (so that the first frame, whose clutter every later frame sees again, never decides alone);
-until then the frame is `searching`, the reported pose is the most probable hypothesis and the covariance that of the whole
+two poses apart). Once the car has driven one view length since the search (the view has renewed), a
+hypothesis dominates when it is the only one left. (A posterior-probability test at the innovation test's
+0.999, a log-ratio of 6.9, is not enough: on the kidney, a mirrored pose in the other lane, driving the
+other way, kept fitting about 6 units per view better than the truth and would have won.) Until then
+the frame is `searching`, the reported pose is the most probable hypothesis and the covariance that of the whole
 mixture (weights exp(-excess)).
 """
 
@@ -111,9 +114,6 @@ class HypothesisSet:
                 tracks.append(Track(fit.pose, fit.covariance[:3, :3], fit.cost, motion, fit))
             self.tracks = self._merge(tracks)
             if self.tracks:
-                least = min(t.cost for t in self.tracks)
-                for t in self.tracks:
-                    t.excess = t.cost - least
                 return
 
     def _merge(self, tracks: list[Track]) -> list[Track]:
@@ -179,9 +179,8 @@ class HypothesisSet:
         for t in self.tracks:
             t.excess -= least
         self.tracks = [t for t in self.tracks if t.excess <= margin]
-        weights = self._weights()
-        if len(self.tracks) == 1 or (weights.max() >= self.probability and self.driven >= view):
-            return self._report(frame, pts, "resolved", t0), self.tracks[int(np.argmax(weights))]
+        if self.driven >= view and len(self.tracks) == 1:
+            return self._report(frame, pts, "resolved", t0), self.tracks[0]
         return self._report(frame, pts, "searching", t0), None
 
     def _weights(self) -> np.ndarray:
