@@ -205,6 +205,11 @@ def main() -> None:
         f"Kidnap: {args.kidnaps} trials per track, 20 frames tracked from the true pose with odometry, then the "
         f"camera jumps a third of a lap on ({args.frames} frames more) while odometry keeps counting."
     )
+    if args.starts < 20 or args.kidnaps < 20:
+        notes += (
+            f" Reduced run: {args.starts} starts and {args.kidnaps} kidnaps per track instead of the issue's 20 "
+            "(hypothesis tracking costs about 100 ms a frame while many hypotheses live, on a shared machine)."
+        )
     body = [
         f"Regenerate: `{command('global.py', args, f'--starts {args.starts} --kidnaps {args.kidnaps} --frames {args.frames}')}`",
         notes,
