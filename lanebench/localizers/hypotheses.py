@@ -92,18 +92,17 @@ class HypothesisSet:
         return self.field.fit(p, c, np.r_[pose, prior.mean[3:]], prior, free_mount=free)
 
     def _start(self, pts: np.ndarray, cls: np.ndarray, timestamp: float) -> None:
-        """Search this frame's thinned cloud (window first, then the whole map if nothing there fits) and seed
-        the tracks."""
+        """Search this frame's thinned cloud, in the window (if any) and on the whole map, and seed the tracks.
+        The window's hypotheses are searched apart so that the whole map's limit never crowds them out; the
+        whole map is always searched too, since a window can hold a wrong pose that fits alone (a kidnap)."""
         loc = self.loc
-        windows = [self.window, None] if self.window is not None else [None]
-        for window in windows:
+        margin = self.search.margin(len(pts), self.probability)
+        tracks = []
+        for window in [self.window, None] if self.window is not None else [None]:
             t0 = time.perf_counter()
-            margin = self.search.margin(len(pts), self.probability)
             hits = self.search.search(pts, cls, margin, loc.settings.max_hypotheses, window)
             self.search_time_s += time.perf_counter() - t0
             self.searches += 1
-            self.window = window
-            tracks = []
             for pose in hits.poses:
                 fit = self._fit(pts, cls, pose, None, 0.0)
                 if fit.inlier_fraction < loc.settings.min_fit_fraction:
@@ -112,9 +111,8 @@ class HypothesisSet:
                 motion.reset()
                 motion.observe(timestamp, fit.pose)
                 tracks.append(Track(fit.pose, fit.covariance[:3, :3], fit.cost, motion, fit))
-            self.tracks = self._merge(tracks)
-            if self.tracks:
-                return
+        self.window = None
+        self.tracks = self._merge(tracks)
 
     def _merge(self, tracks: list[Track]) -> list[Track]:
         """Hypotheses that converged onto one another become one (the heavier survives)."""

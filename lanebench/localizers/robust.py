@@ -300,8 +300,8 @@ class RobustLocalizer:
 
     def _watch(self, status: str) -> None:
         """Count lost frames; after LOST_FRAMES in a row, search a window around the dead-reckoned pose (its
-        3-sigma spread, at least the camera's view; the heading as far as that moves the farthest point), then
-        the whole map if nothing there fits."""
+        3-sigma spread, at least the camera's view; the heading as far as that moves the farthest point) and
+        the whole map."""
         self._lost_run = self._lost_run + 1 if status == "lost" else 0
         if not (self.settings.recovery and self._lost_run >= LOST_FRAMES):
             return
