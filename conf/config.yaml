@@ -47,7 +47,7 @@ hydra:
       Options with a fixed set of values (every other value is a number, a path or true/false):
         dataset=synthetic|folder          dataset.world.track=oval|kidney|rectangle|trefoil   dataset.strict=false|true
         dataset.world.frame_format=jpg|png                     extractor.onboard.scale=<number>|auto
-        localizer=paper|robust            localizer.init=recording|groundtruth
+        localizer=paper|robust            localizer.init=recording|groundtruth|global (robust)
         localizer.motion=none|odometry (paper); auto, odometry, constant_velocity or none (robust)
         localizer.pattern=lattice|random (paper)                localizer.mount=estimated|fixed (robust)
         localizer.selection=posterior|likelihood (robust)

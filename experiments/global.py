@@ -16,6 +16,7 @@ true pose with odometry: frames until the jump is flagged (lost / searching), un
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -121,12 +122,12 @@ def kidnap_row(rows: list[dict], jump: int) -> dict:
     }
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> None:
     p = parser(__doc__, "outputs/experiments/global")
     p.add_argument("--starts", type=int, default=20, help="start frames per track")
     p.add_argument("--kidnaps", type=int, default=20, help="kidnap trials per track")
     p.add_argument("--frames", type=int, default=40, help="frames per start / after each jump")
-    args = p.parse_args()
+    args = p.parse_args(argv)
     if args.smoke:
         args.starts, args.kidnaps, args.frames = 2, 2, 8
     runs = runs_dir(args, "global")

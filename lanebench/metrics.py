@@ -122,10 +122,8 @@ def first_fix(table: pd.DataFrame) -> dict[str, float | int]:
     if not fixed.any():
         return {"first_fix_frame": -1, "first_fix_s": float("nan")}
     i = int(np.argmax(fixed))
-    out: dict[str, float | int] = {
-        "first_fix_frame": i,
-        "first_fix_s": float(table["timestamp"].iloc[i] - table["timestamp"].iloc[0]),
-    }
+    stamps = table["timestamp"] if "timestamp" in table else pd.Series(np.full(len(table), np.nan))
+    out: dict[str, float | int] = {"first_fix_frame": i, "first_fix_s": float(stamps.iloc[i] - stamps.iloc[0])}
     if "success" in table:
         out["first_fix_correct"] = int(bool(table["success"].iloc[i]))
     return out
