@@ -31,7 +31,7 @@ fusion: true                  # the motion prior enters the registration (false:
 skip_unknown: true            # skip points that the prediction places in map regions without information
 min_source_points: 30
 min_fit_fraction: 0.5         # a frame with fewer points near their marking is lost
-recovery: true                # after 2 lost frames: search around the dead-reckoned pose, then the whole map
+recovery: true                # after 2 lost frames within a view length: search around the dead-reckoned pose and the whole map
 max_hypotheses: 64            # at most this many hypotheses alive while searching (a compute budget)
 init: recording               # recording (dataset.yaml initial_pose) | groundtruth | global (no pose: search the whole map)
 initial_pose: null            # explicit [x, y, yaw] overrides both

@@ -49,8 +49,8 @@ COLUMNS = (
     "best_probability",
 )
 INNOVATION_PROBABILITY = 0.999  # a correction beyond this chi-square quantile disagrees with the prediction
-# Consecutive lost frames before a recovery search: the innovation test alone fails two frames in a row
-# with probability (1 - INNOVATION_PROBABILITY)^2 = 1e-6, so two are no longer chance.
+# Lost frames within one view length of driving before a recovery search: the innovation test alone fails
+# twice among the ~80 frames of a view (30 fps, 0.5 m/s) with probability 80^2 / 2 (1 - 0.999)^2 = 0.3 %.
 LOST_FRAMES = 2
 
 
@@ -75,7 +75,7 @@ class RobustSettings:
     skip_unknown: bool = True  # drop points the prediction puts in map regions with no information
     min_source_points: int = 30
     min_fit_fraction: float = 0.5  # below this share of points near their marking the frame is lost
-    recovery: bool = True  # search again (around the last pose, then the whole map) after LOST_FRAMES lost frames
+    recovery: bool = True  # search again (around the last pose and the whole map) after LOST_FRAMES lost frames in a view
     max_hypotheses: int = 64  # hypotheses a search keeps alive at most (a compute budget)
 
     def validate(self) -> None:
@@ -133,7 +133,8 @@ class RobustLocalizer:
         """Reset to a first pose; None: no pose at all, the first frames search the whole map."""
         s = self.settings
         self.search: HypothesisSet | None = None if pose is not None else HypothesisSet(self, self.global_search)
-        self._lost_run = 0
+        self._lost_at: list[float] = []  # odometer readings (metres driven) of recent lost frames
+        self._odometer = 0.0
         self.recoveries = 0
         pose = np.zeros(3) if pose is None else pose
         self._pose = np.asarray(pose, dtype=np.float64).copy()
@@ -213,6 +214,7 @@ class RobustLocalizer:
     def update(self, frame: FrameInput) -> Estimate:
         if self.search is not None:
             return self._searching(frame)
+        origin = self._pose[:2].copy()  # for the distance driven (recovery hook)
         t0 = time.perf_counter()
         s = self.settings
         dt = 0.0 if self._last_t is None else frame.timestamp - self._last_t
@@ -275,7 +277,7 @@ class RobustLocalizer:
             **covariance_columns(cov),
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
-        self._watch(status)
+        self._watch(status, float(np.hypot(*(best.pose[:2] - origin))))
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ global initialisation and recovery
@@ -298,19 +300,22 @@ class RobustLocalizer:
         spec = self.extractor.bev.spec
         return 0.5 * (spec.x_min + spec.x_max)
 
-    def _watch(self, status: str) -> None:
-        """Count lost frames; after LOST_FRAMES in a row, search a window around the dead-reckoned pose (its
-        3-sigma spread, at least the camera's view; the heading as far as that moves the farthest point) and
-        the whole map."""
-        self._lost_run = self._lost_run + 1 if status == "lost" else 0
-        if not (self.settings.recovery and self._lost_run >= LOST_FRAMES):
-            return
+    def _watch(self, status: str, step: float) -> None:
+        """Count lost frames; after LOST_FRAMES within one view length of driving (`step`: metres since the last
+        frame; a tracker that keeps slipping back to `ok` on a wrong pose is caught too), search a window
+        around the dead-reckoned pose (its 3-sigma spread, at least the camera's view; the heading as far as
+        that moves the farthest point) and the whole map."""
         spec = self.extractor.bev.spec
+        self._odometer += step
+        recent = [d for d in self._lost_at if self._odometer - d <= spec.x_max - spec.x_min]
+        self._lost_at = [*recent, self._odometer] if status == "lost" else recent
+        if not (self.settings.recovery and len(self._lost_at) >= LOST_FRAMES):
+            return
         radius = max(3.0 * float(np.sqrt(np.linalg.eigvalsh(self._cov[:2, :2])[-1])), spec.x_max - spec.x_min)
         radius_yaw = max(3.0 * float(np.sqrt(self._cov[2, 2])), radius / self.global_search.max_range)
         self.search = HypothesisSet(self, self.global_search, SearchWindow(self._pose.copy(), radius, min(radius_yaw, np.pi)))
         self.recoveries += 1
-        self._lost_run = 0
+        self._lost_at = []
 
     def _searching(self, frame: FrameInput) -> Estimate:
         """A frame while hypotheses compete; when one dominates, tracking resumes from it."""
