@@ -70,7 +70,7 @@ def initial_pose(rec: Recording, cfg: DictConfig, starts_globally: bool = False)
     if source == "global" or (
         starts_globally and cfg.initial_pose is None and rec.initial_pose is None and rec.groundtruth is None
     ):
-        require(starts_globally, "localizer.init", "global needs a localizer that starts without a pose (localizer=pf)")
+        require(starts_globally, "localizer.init", "global needs a localizer that can search the map (localizer=robust or pf)")
         return None
     if cfg.initial_pose is not None:
         pose = np.array(list(cfg.initial_pose), dtype=np.float64)
@@ -231,7 +231,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
 
 VIEWER_NUMBERS = (
     *("fitness", "innovation_nis", "degeneracy", "pitch_offset_deg", "roll_offset_deg", "n_candidates"),
-    *("n_particles", "ess", "mode_share"),
+    *("n_particles", "ess", "mode_share", "n_hypotheses", "best_probability"),
 )
 
 
@@ -276,6 +276,8 @@ def _log_frame(
             status=est.status,  # statuses outside the viewer's palette (the paper's reasons) show as flagged
             covariance=est.covariance,
             particles=est.view.particles,
+            hypotheses=est.view.hypotheses,
+            hypothesis_weights=est.view.hypothesis_weights,
             text=text,
         )
     )
@@ -295,6 +297,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("lateral_error_m_median", "{:.4f} m"),
         ("heading_error_deg_median", "{:.2f} deg"),
         ("lane_flips", "{}"),
+        ("first_fix_frame", "{}"),
+        ("first_fix_s", "{:.2f} s"),
+        ("recoveries", "{}"),
         ("false_confidence_rate", "{:.1%}"),
         ("nees_mean", "{:.2f}"),
         ("pitch_error_deg_median", "{:.3f} deg"),

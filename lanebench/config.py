@@ -183,7 +183,7 @@ class InitSettings:
 
     def __post_init__(self) -> None:
         choices = ("recording", "groundtruth", "global")
-        require(self.init in choices, "localizer.init", f"must be 'recording', 'groundtruth' or 'global', got {self.init!r}")
+        require(self.init in choices, "localizer.init", f"must be one of {', '.join(choices)}, got {self.init!r}")
 
 
 @dataclasses.dataclass(frozen=True)

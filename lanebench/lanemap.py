@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -331,6 +331,7 @@ class LaneMap:
     band: float | None = None  # metres: cells farther from every marking of a class hold no nearest (None: all do)
     unknown: UnknownRegions | None = field(default=None, repr=False)  # where the map cannot show a marking
     yellow: np.ndarray | None = field(default=None, repr=False)  # (H, W) bool kept yellow markings (None: the map has none)
+    derived: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)  # built from this map once, by key
 
     @property
     def mask(self) -> np.ndarray:

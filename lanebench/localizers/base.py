@@ -35,6 +35,8 @@ class ViewData:
     roi_polygon: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     initial_guesses: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     particles: np.ndarray | None = None  # Px3 particle poses of a particle filter
+    hypotheses: np.ndarray | None = None  # Hx3 poses a search keeps alive (global initialisation, recovery)
+    hypothesis_weights: np.ndarray | None = None  # (H,) their probabilities
 
 
 @dataclass

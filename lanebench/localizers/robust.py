@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -38,6 +39,8 @@ from lanebench.localizers.base import (
     ViewData,
     covariance_columns,
 )
+from lanebench.localizers.global_search import GlobalSearch, SearchWindow
+from lanebench.localizers.hypotheses import HypothesisSet
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate
 from lanebench.localizers.mount import MountFilter
 from lanebench.registration.field import (
@@ -58,8 +61,13 @@ COLUMNS = (
     "degeneracy",
     *MOUNT_COLUMNS,
     *COVARIANCE_COLUMNS,
+    "n_hypotheses",
+    "best_probability",
 )
 INNOVATION_PROBABILITY = 0.999  # a correction beyond this chi-square quantile disagrees with the prediction
+# Lost frames within one view length of driving before a recovery search: the innovation test alone fails
+# twice among the ~80 frames of a view (30 fps, 0.5 m/s) with probability 80^2 / 2 (1 - 0.999)^2 = 0.3 %.
+LOST_FRAMES = 2
 
 
 @dataclass(frozen=True)
@@ -83,6 +91,8 @@ class RobustSettings:
     skip_unknown: bool = True  # drop points the prediction puts in map regions with no information
     min_source_points: int = 30
     min_fit_fraction: float = 0.5  # below this share of points near their marking the frame is lost
+    recovery: bool = True  # search again (around the last pose and the whole map) after LOST_FRAMES lost frames in a view
+    max_hypotheses: int = 64  # hypotheses a search keeps alive at most (a compute budget)
 
     def validate(self) -> None:
         require(self.motion in tuple(Motion), "localizer.motion", f"must be one of {', '.join(Motion)}, got {self.motion!r}")
@@ -92,6 +102,7 @@ class RobustSettings:
             v = getattr(self, key)
             require(np.isfinite(v) and v > 0, f"localizer.{key}", f"must be a finite number > 0, got {v}")
         require(0 < self.min_fit_fraction < 1, "localizer.min_fit_fraction", "must be in (0, 1)")
+        require(self.max_hypotheses >= 1, "localizer.max_hypotheses", f"must be >= 1, got {self.max_hypotheses}")
         self.odometry_noise.validate("localizer.odometry_noise")
         self.velocity_noise.validate("localizer.velocity_noise")
 
@@ -133,6 +144,7 @@ class RobustLocalizer:
     unknown: UnknownRegions | None = None
     name: str = "robust"
     columns: tuple[str, ...] = COLUMNS
+    starts_globally: bool = True  # start(None) searches the whole map (localizer.init=global)
 
     def __post_init__(self) -> None:
         s = self.settings
@@ -151,10 +163,17 @@ class RobustLocalizer:
         self._edge = edge_band(self.extractor.roi)
         self.bev_motion = BevMotion(self.extractor.bev.spec, self.extractor.roi)
         self._innovation_limit = float(2.0 * gammaincinv(1.5, INNOVATION_PROBABILITY))  # chi-square quantile, 3 dof
+        self.probability = INNOVATION_PROBABILITY  # a hypothesis search settles at this posterior probability
         self.start(np.zeros(3))
 
-    def start(self, pose: np.ndarray) -> None:
+    def start(self, pose: np.ndarray | None) -> None:
+        """Reset to a first pose; None: no pose at all, the first frames search the whole map."""
         s = self.settings
+        self.search: HypothesisSet | None = None if pose is not None else HypothesisSet(self, self.global_search)
+        self._lost_at: list[float] = []  # odometer readings (metres driven) of recent lost frames
+        self._odometer = 0.0
+        self.recoveries = 0
+        pose = np.zeros(3) if pose is None else pose
         self._pose = np.asarray(pose, dtype=np.float64).copy()
         self._cov = np.diag([s.init_sigma_xy**2] * 2 + [np.radians(s.init_sigma_yaw_deg) ** 2])
         self.mount_filter.reset()
@@ -165,13 +184,14 @@ class RobustLocalizer:
 
     # ------------------------------------------------------------------ per frame
 
-    def measurement(self, feats: Any, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        """(points, classes, number skipped in unknown map regions) of one frame, evenly subsampled."""
+    def measurement(self, feats: Any, predicted: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
+        """(points, classes, number skipped in unknown map regions) of one frame, evenly subsampled
+        (`predicted` None: no pose yet, nothing skipped)."""
         pts, cls = marking_points(feats, self._edge, self.extractor, self.lanemap, self.cell, self.settings.class_aware)
         if len(pts) == 0:
             return pts, cls, 0
         skipped = 0
-        if self.settings.skip_unknown and self.unknown is not None:
+        if self.settings.skip_unknown and self.unknown is not None and predicted is not None:
             out = self.unknown.covers(transform_points(predicted, pts))
             skipped = int(out.sum())
             pts, cls = pts[~out], cls[~out]
@@ -214,6 +234,9 @@ class RobustLocalizer:
         return min(range(len(fits)), key=lambda j: fits[j].cost)
 
     def update(self, frame: FrameInput) -> Estimate:
+        if self.search is not None:
+            return self._searching(frame)
+        origin = self._pose[:2].copy()  # for the distance driven (recovery hook)
         t0 = time.perf_counter()
         s = self.settings
         dt = 0.0 if self._last_t is None else frame.timestamp - self._last_t
@@ -257,12 +280,13 @@ class RobustLocalizer:
             best = fits[chosen]
         cov = best.covariance[:3, :3]
         # The mount directions this frame could not pin stay uncertain, and so does the pose: the reported
-        # covariance considers them. The filter keeps the fit's own: that error is slow (the mount wobbles
-        # smoothly), and feeding it to the motion model as fresh noise every frame loosened the prior
-        # until the pose slid along single arcs (rectangle at 30 fps, constant velocity: 94 -> 43 %).
+        # covariance considers them. The filter and the health grade keep the fit's own: that error is slow
+        # (the mount wobbles smoothly), and feeding it to the motion model as fresh noise every frame loosened
+        # the prior until the pose slid along single arcs (rectangle at 30 fps, constant velocity: 94 -> 43 %);
+        # and a first frame, its mount still at the calibration's spread, is not lost.
         reported = cov + seen.held_spread(prior) if seen is not None else cov
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
-        status, degeneracy = self._health(best, reported, innovation, lever)
+        status, degeneracy = self._health(best, cov, innovation, lever)
         self._pose, self._cov = best.pose, cov
         self.mount_filter.update(prior.mean[3:], 1.0 / np.diag(prior.information)[3:], fits[0], seen)
         self.motion.observe(frame.timestamp, best.pose, cov)
@@ -284,11 +308,68 @@ class RobustLocalizer:
             **covariance_columns(reported),
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
+        self._watch(status, float(np.hypot(*(best.pose[:2] - origin))))
         return Estimate(frame.index, best.pose, predicted, status, reported, numbers, view, time.perf_counter() - t0)
 
     def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
         """The mount directions this frame's cloud alone (the weak pose prior) shows, or None."""
         return self.field.observable_mount(pts, cls, state, self._weak_pose_information())
+
+    # ------------------------------------------------------------------ global initialisation and recovery
+
+    @cached_property
+    def global_search(self) -> GlobalSearch:
+        """Branch and bound over this map's likelihood grids (built on first use, kept on the LaneMap)."""
+        spec = self.extractor.bev.spec
+        reach = float(np.hypot(max(abs(spec.x_min), abs(spec.x_max)), max(abs(spec.y_min), abs(spec.y_max))))
+        period = self.lanemap.stats.dash_period
+        separation = 0.5 * min(self.lane_width, period if period is not None else self.lane_width)
+        f = self.field.settings
+        mask = self.unknown.mask if self.unknown is not None else None
+        # a car drives in a lane: its origin is within a lane width of some marking
+        return GlobalSearch.for_map(self.lanemap, f.sigma, f.gate, reach, separation, mask, road=self.lane_width)
+
+    @property
+    def view_lever(self) -> float:
+        """Distance to the middle of the view: a heading change moves the points there by this many metres per radian."""
+        spec = self.extractor.bev.spec
+        return 0.5 * (spec.x_min + spec.x_max)
+
+    def _watch(self, status: str, step: float) -> None:
+        """Count lost frames; after LOST_FRAMES within one view length of driving (`step`: metres since the last
+        frame; a tracker that keeps slipping back to `ok` on a wrong pose is caught too), search a window
+        around the dead-reckoned pose (its 3-sigma spread, at least the camera's view; the heading as far as
+        that moves the farthest point) and the whole map."""
+        spec = self.extractor.bev.spec
+        self._odometer += step
+        recent = [d for d in self._lost_at if self._odometer - d <= spec.x_max - spec.x_min]
+        self._lost_at = [*recent, self._odometer] if status == "lost" else recent
+        if not (self.settings.recovery and len(self._lost_at) >= LOST_FRAMES):
+            return
+        radius = max(3.0 * float(np.sqrt(np.linalg.eigvalsh(self._cov[:2, :2])[-1])), spec.x_max - spec.x_min)
+        radius_yaw = max(3.0 * float(np.sqrt(self._cov[2, 2])), radius / self.global_search.max_range)
+        self.search = HypothesisSet(self, self.global_search, SearchWindow(self._pose.copy(), radius, min(radius_yaw, np.pi)))
+        self.recoveries += 1
+        self._lost_at = []
+
+    def _searching(self, frame: FrameInput) -> Estimate:
+        """A frame while hypotheses compete; when one dominates, tracking resumes from it."""
+        assert self.search is not None
+        dt = 0.0 if self._last_t is None else frame.timestamp - self._last_t
+        est, winner = self.search.update(frame, dt)
+        self._last_t = frame.timestamp
+        self._resolved = self.motion.resolve(frame.odometry_step is not None)
+        if winner is None or frame.features is None:
+            self._pose = est.pose.copy()
+            return est
+        self._pose, self._cov, self.motion, self._first = winner.pose.copy(), winner.cov.copy(), winner.motion, False
+        self._previous_bev = frame.features.bev
+        lever = float(np.sqrt(np.mean(np.sum(est.view.source_vehicle**2, axis=1))))
+        est.status, _ = self._health(winner.fit, winner.cov, 0.0, lever)
+        est.covariance = winner.cov.copy()
+        est.numbers.update(covariance_columns(winner.cov))
+        self.search = None
+        return est
 
     def _needs_seed(self, frame: FrameInput) -> bool:
         """Constant velocity with no motion seen yet, and a previous BEV to measure it from."""
@@ -339,4 +420,9 @@ class RobustLocalizer:
         )
 
     def summary(self) -> dict[str, Any]:
-        return {"motion": str(self._resolved), "mount": self.settings.mount, **self.lanemap.summary()}
+        return {
+            "motion": str(self._resolved),
+            "mount": self.settings.mount,
+            "recoveries": self.recoveries,
+            **self.lanemap.summary(),
+        }
