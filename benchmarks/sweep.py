@@ -8,13 +8,17 @@ folder (resume=false, rerun off), timed from the command's start to its exit: wo
 and map set-up of every job, the jobs and the aggregation all count. The default axis gives 6 jobs of equal
 cost on the default recording (an odd count would leave one worker idle for a round). The recording is
 generated before the first timing (the cache is warm, as for any sweep after the first run). The machine's
-load average is recorded beside each time: other processes on the 2 cores make the 2-worker time worse.
+load average is recorded beside each time: other processes on the 2 cores make the 2-worker time worse. CPU
+seconds are those of the sweep's processes (launcher and workers; waited-for children), and CPU over wall the
+cores the sweep actually got: with the kernel's autogroup scheduling, the processes of one session share one
+fair share of a busy machine, however many workers it starts.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -29,8 +33,14 @@ from lanebench.datasets import load_dataset
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def sweep_seconds(workers: int, frames: int, axis: str) -> tuple[float, float]:
-    """(wall seconds, 1-minute load average just before) of one sweep on `workers` joblib workers."""
+def children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def sweep_seconds(workers: int, frames: int, axis: str) -> tuple[float, float, float]:
+    """(wall seconds, CPU seconds of the sweep's processes, 1-minute load average just before) of one sweep
+    on `workers` joblib workers."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [
             sys.executable,
@@ -47,12 +57,12 @@ def sweep_seconds(workers: int, frames: int, axis: str) -> tuple[float, float]:
             "resume=false",
         ]
         load = os.getloadavg()[0]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), children_cpu()
         done = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, children_cpu() - c0
         if done.returncode != 0:
             raise SystemExit(f"sweep failed ({' '.join(cmd)}):\n{done.stderr[-3000:]}")
-        return wall, load
+        return wall, cpu, load
 
 
 def main() -> None:
@@ -66,11 +76,13 @@ def main() -> None:
     rows = []
     for rep in range(args.repeats):
         for workers in (1, 2):  # interleaved, so that a change in the machine's load hits both
-            wall, load = sweep_seconds(workers, args.frames, args.axis)
-            rows.append({"repeat": rep, "workers": workers, "wall s": wall, "load before": load})
+            wall, cpu, load = sweep_seconds(workers, args.frames, args.axis)
+            row = {"repeat": rep, "workers": workers, "wall s": wall, "CPU s": cpu, "cores used": cpu / wall}
+            rows.append({**row, "load before": load})
             print(rows[-1], flush=True)
     runs = pd.DataFrame(rows)
-    med = runs.groupby("workers").agg({"wall s": "median", "load before": "median"}).reset_index()
+    med = runs.groupby("workers").agg({"wall s": "median", "CPU s": "median", "cores used": "median", "load before": "median"})
+    med = med.reset_index()
     med["vs 1 worker"] = med["wall s"] / float(med.loc[med.workers == 1, "wall s"].iloc[0])
     med = med.rename(columns={"wall s": "median wall s", "load before": "median load (1 min)"})
     text = med.to_markdown(index=False, floatfmt=".2f")
