@@ -15,9 +15,10 @@ from lanebench.camera import BevSpec, BirdsEyeView
 from lanebench.config import compose, to_dataclass, validate
 from lanebench.datasets import load_dataset
 from lanebench.errors import ConfigError, LanebenchError, RecordingError, require
-from lanebench.features.aerial import AerialFeatures, AerialSettings, extract_aerial
+from lanebench.features.aerial import AerialFeatures, AerialSettings, extract_aerial, extract_aerial_windows
 from lanebench.features.mount import MountModel
 from lanebench.features.onboard import OnboardExtractor, OnboardSettings, lane_spacing
+from lanebench.geotiff import is_tiff, read_map
 from lanebench.lanemap import LaneMap
 from lanebench.localizers import (
     LOCALIZERS,
@@ -180,10 +181,14 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     aerial_settings = to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial")
 
     def extract() -> AerialFeatures:
-        map_bgr, map_valid = rec.map_layers()
-        aerial = extract_aerial(map_bgr, rec.map_info, aerial_settings, map_valid)
+        info = rec.map_info
+        if is_tiff(info.image):  # read window by window: a large orthomosaic never sits in memory whole
+            window = lambda r0, r1, c0, c1: read_map(info.image, (r0, c0, r1 - r0, c1 - c0))  # noqa: E731
+            aerial = extract_aerial_windows(window, info, aerial_settings)
+        else:
+            aerial = extract_aerial(rec.map_layers()[0], info, aerial_settings)  # PNG / JPEG: no valid mask
         if len(aerial.points) == 0:
-            raise no_markings_error(map_bgr, rec.map_info, aerial_settings)
+            raise no_markings_error(rec.map_layers()[0], info, aerial_settings)
         return aerial
 
     aerial = cached(cache_directory(cfg.dataset.get("cache_dir")), map_key(rec.map_info, aerial_settings), extract)

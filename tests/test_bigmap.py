@@ -133,3 +133,22 @@ def test_map_cache_hit_reuses_features(handmade_recording: Path, tmp_path: Path,
     other = compose([*overrides, "extractor.aerial.glare_level=230"])
     with pytest.raises(AssertionError, match="rebuilt"):  # other settings, other key
         build_pipeline(other)
+
+
+def test_geotiff_map_read_window_by_window_matches_the_whole_image(handmade_recording: Path, tmp_path: Path) -> None:
+    from lanebench.features.aerial import extract_aerial_windows
+    from lanebench.geotiff import read_map
+    from tests.test_geotiff import write_geotiff
+
+    rec = load_recording(handmade_recording)
+    rgba = np.dstack([cv2.cvtColor(rec.map_image(), cv2.COLOR_BGR2RGB), np.full(rec.map_image().shape[:2], 255, np.uint8)])
+    rgba[:, :30, 3] = 0  # a transparent edge: no ground there
+    tif = write_geotiff(tmp_path / "ortho.tif", rgba, RES, tile=(64, 64), compression="zlib")
+    whole_bgr, whole_valid = read_map(tif)
+    whole = extract_aerial(whole_bgr, rec.map_info, AerialSettings(), whole_valid)
+    window = lambda r0, r1, c0, c1: read_map(tif, (r0, c0, r1 - r0, c1 - c0))  # noqa: E731
+    tiled = extract_aerial_windows(window, rec.map_info, AerialSettings(), block=160)
+    assert len(whole.points) > 1000 and not whole_valid[:, :30].any()
+    for name in ("mask", "glare", "points"):
+        assert np.array_equal(getattr(tiled, name), getattr(whole, name)), name
+    assert np.array_equal(tiled.unknown.mask, whole.unknown.mask)

@@ -8,6 +8,7 @@ the map shows nothing, are masked out and reported.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -117,22 +118,34 @@ def _extract_window(
     return mask, glare, unknown
 
 
+WindowReader = Callable[[int, int, int, int], tuple[np.ndarray, np.ndarray | None]]  # rows a:b, cols c:d -> (BGR, valid)
+
+
 def extract_aerial(
     map_bgr: np.ndarray, info: MapInfo, cfg: AerialSettings, valid: np.ndarray | None = None, block: int = 2048
 ) -> AerialFeatures:
-    """Marking cloud of an aerial orthomosaic; pixels outside `valid` (GeoTIFF nodata / alpha) are unknown.
+    """Marking cloud of an aerial orthomosaic; pixels outside `valid` (GeoTIFF nodata / alpha) are unknown."""
+
+    def window(r0: int, r1: int, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray | None]:
+        return map_bgr[r0:r1, c0:c1], None if valid is None else valid[r0:r1, c0:c1]
+
+    return extract_aerial_windows(window, info, cfg, block)
+
+
+def extract_aerial_windows(window: WindowReader, info: MapInfo, cfg: AerialSettings, block: int = 2048) -> AerialFeatures:
+    """`extract_aerial` of a map read window by window (a tiled GeoTIFF: the whole image never sits in memory).
 
     The map is processed in `block` x `block` windows grown by every stage's reach (`_reach`), so the
     temporaries scale with a block, not the map, and the result is the same as over the whole image."""
     cfg.validate()
-    h, w = map_bgr.shape[:2]
+    h, w = info.height, info.width
     halo = _reach(cfg, info.resolution)
     mask, glare, unknown = (np.zeros((h, w), np.uint8) for _ in range(3))
     for r in range(0, h, block):
         for c in range(0, w, block):
             r0, r1, c0, c1 = max(r - halo, 0), min(r + block + halo, h), max(c - halo, 0), min(c + block + halo, w)
             core = np.s_[r - r0 : min(r + block, h) - r0, c - c0 : min(c + block, w) - c0]
-            win = _extract_window(map_bgr[r0:r1, c0:c1], None if valid is None else valid[r0:r1, c0:c1], info.resolution, cfg)
+            win = _extract_window(*window(r0, r1, c0, c1), info.resolution, cfg)
             for out, part in zip((mask, glare, unknown), win, strict=True):
                 out[r : r + block, c : c + block] = part[core]
     pts = []
