@@ -27,9 +27,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
+import tifffile
 import yaml
 
-from lanebench.recording import image_size
+from lanebench.recording import load_map_info
 
 ROOT = Path(__file__).resolve().parent.parent
 LOCALIZERS = ("paper", "robust")
@@ -43,11 +44,12 @@ def default_recording() -> Path:
     return load_dataset(compose([]).dataset, progress=False).root
 
 
-def tiled_recording(source: Path, side: int, cache: Path) -> Path:
-    """A copy of `source` whose map is `side` x `side` pixels of its map repeated (0: the original folder)."""
+def tiled_recording(source: Path, side: int, cache: Path, fmt: str) -> Path:
+    """A copy of `source` whose map is `side` x `side` pixels of its map repeated, as a PNG or a tiled TIFF
+    (256 x 256 px zlib tiles, placed by map.yaml); side 0: the original folder."""
     if side == 0:
         return source
-    root = cache / f"{source.name}-tiled{side}"
+    root = cache / f"{source.name}-tiled{side}" if fmt == "png" else cache / f"{source.name}-tiled{side}-tif"
     if (root / "dataset.yaml").exists():
         return root
     root.mkdir(parents=True, exist_ok=True)
@@ -60,9 +62,14 @@ def tiled_recording(source: Path, side: int, cache: Path) -> Path:
     h, w = tile.shape[:2]
     reps = (-(-side // h), -(-side // w), 1)
     big = np.tile(tile, reps)[-side:, :side]  # the bottom-left copy is the original, at the original origin
-    cv2.imwrite(str(root / "map.png"), big, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    placement = yaml.safe_load((source / "map.yaml").read_text())
+    if fmt == "png":
+        cv2.imwrite(str(root / "map.png"), big, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    else:
+        big = cv2.cvtColor(big, cv2.COLOR_BGR2RGB)
+        tifffile.imwrite(root / "map.tif", big, photometric="rgb", tile=(256, 256), compression="zlib")
     del big
-    (root / "map.yaml").write_text((source / "map.yaml").read_text())
+    (root / "map.yaml").write_text(yaml.safe_dump({**placement, "image": f"map.{fmt}"}))
     index = {k: v for k, v in index.items() if k not in ("truth", "synthetic")}
     (root / "dataset.yaml").write_text(yaml.safe_dump({**index, "name": f"{index['name']}-tiled{side}"}, sort_keys=False))
     return root
@@ -121,6 +128,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sides", nargs="+", type=int, default=[0, 2500, 5000, 10000, 20000], help="0 = today's map")
     parser.add_argument("--frames", type=int, default=100)
+    parser.add_argument("--format", choices=("png", "tif"), default="png", help="the large maps' image format")
     parser.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
     parser.add_argument("--child", nargs=3, metavar=("ROOT", "LOCALIZER", "CACHE"), help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -132,13 +140,14 @@ def main() -> None:
     cache = Path(os.environ.get("LANEBENCH_CACHE", "~/.cache/lanebench")).expanduser() / "map_scale"
     rows = []
     for side in args.sides:
-        root = tiled_recording(source, side, cache)
-        h, w = image_size(root / "map.png")
+        root = tiled_recording(source, side, cache, args.format)
+        info = load_map_info(root / "map.yaml")
+        h, w = info.height, info.width
         for name in LOCALIZERS:
             with tempfile.TemporaryDirectory() as fresh:  # cold: an empty map cache; warm: the same cache again
                 cold = child(root, name, args.frames, fresh)
                 warm = child(root, name, 0, fresh)
-            size = {"map px": f"{w} x {h}", "Mpx": w * h / 1e6, "localizer": name}
+            size = {"map px": f"{w} x {h} {info.image.suffix[1:]}", "Mpx": w * h / 1e6, "localizer": name}
             rows.append({**size, **cold, "cached_setup_s": warm["setup_s"]})
             print(rows[-1], flush=True)
     table = pd.DataFrame(rows)
@@ -151,6 +160,7 @@ def main() -> None:
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     header = (
         f"Regenerate: `python benchmarks/map_scale.py --frames {args.frames}"
+        + (f" --sides {' '.join(map(str, args.sides))} --format {args.format}" if args.format != "png" else "")
         + (f" --out {args.out}`" if args.out else "`")
         + f"\n\nDefault recording's map repeated to N x N px (first row: today's map), first {args.frames} frames,"
         " one subprocess per row (cold: empty map cache; 'cached': a second subprocess on the cache the first filled)."
