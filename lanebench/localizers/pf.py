@@ -483,7 +483,7 @@ class ParticleFilter:
             status = "degenerate" if degeneracy > self.lanemap.stats.marking_width else "ok"
         if status != "searching" and self._first_fix is None:
             self._first_fix = frame.index
-        self._observe(frame, pose, searching, cov)
+        self._observe(frame, pose, searching)
         if ess < s.resample_ess * n_particles or injected:
             self._resample()
         self._counts.append(n_particles)
@@ -538,12 +538,14 @@ class ParticleFilter:
         self.particles[m, 1] = target[1] + s * rel[:, 0] + c * rel[:, 1]
         self.particles[m, 2] = wrap_angle(self.particles[m, 2] + d_yaw)
 
-    def _observe(self, frame: FrameInput, pose: np.ndarray, searching: bool, cov: np.ndarray | None = None) -> None:
+    def _observe(self, frame: FrameInput, pose: np.ndarray, searching: bool) -> None:
         """Constant velocity extrapolates estimates only once a mode is claimed (a searching cloud's mean
         jumps between hypotheses); until then it keeps the frame time and the unseen-speed noise."""
         if searching:
             self.motion.reset()
-        self.motion.observe(frame.timestamp, pose, cov)
+        # the particles carry the pose's spread: the motion filter takes the estimate as exact (its pose block
+        # stays zero, so the step it predicts from a zero covariance is the step's own spread)
+        self.motion.observe(frame.timestamp, pose)
         self._estimate = pose
 
     def _keep(self, frame: FrameInput, predicted: np.ndarray, status: str, t0: float, n_skipped: int = 0) -> Estimate:

@@ -188,6 +188,8 @@ class FieldRegistration:
         info = (jac * w[:, None]).T @ jac
         marginal = info[3:, 3:] - info[3:, :3] @ np.linalg.solve(info[:3, :3] + pose_information, info[:3, 3:])
         motion = np.einsum("nik,nil->kl", jm, jm) / len(points)  # mean squared point motion per mount direction
+        if not (np.isfinite(marginal).all() and np.isfinite(motion).all()):  # points off the map: nothing pinned
+            return ObservableMount(jm, np.zeros((2, 0)), np.nan_to_num(info))
         # per direction v: information v'Mv against point motion v'Dv; pinned when the motion's std is below sigma
         ratio, vecs = scipy.linalg.eigh(marginal, motion + 1e-12 * np.trace(motion) * np.eye(2))
         pinned = vecs[:, ratio * s.sigma**2 > 1.0]
