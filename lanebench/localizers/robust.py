@@ -308,7 +308,11 @@ class RobustLocalizer:
             **covariance_columns(reported),
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
-        self._watch(status, float(np.hypot(*(best.pose[:2] - origin))))
+        # a lost frame calls for a search only when its evidence contradicts the prediction: a correction the
+        # prediction's covariance calls impossible, or under half the fit fraction a frame needs (clutter that
+        # hides half the markings leaves a tracker that agrees with its prediction: the unseen trefoil's lap end)
+        contradicts = innovation > self._innovation_limit or best.inlier_fraction < 0.5 * s.min_fit_fraction
+        self._watch(status == "lost" and contradicts, float(np.hypot(*(best.pose[:2] - origin))))
         return Estimate(frame.index, best.pose, predicted, status, reported, numbers, view, time.perf_counter() - t0)
 
     def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
@@ -335,15 +339,15 @@ class RobustLocalizer:
         spec = self.extractor.bev.spec
         return 0.5 * (spec.x_min + spec.x_max)
 
-    def _watch(self, status: str, step: float) -> None:
-        """Count lost frames; after LOST_FRAMES within one view length of driving (`step`: metres since the last
-        frame; a tracker that keeps slipping back to `ok` on a wrong pose is caught too), search a window
+    def _watch(self, lost: bool, step: float) -> None:
+        """Count lost frames (`lost`: this one is); after LOST_FRAMES within one view length of driving (`step`:
+        metres since the last frame; a tracker that keeps slipping back to `ok` on a wrong pose is caught too), search a window
         around the dead-reckoned pose (its 3-sigma spread, at least the camera's view; the heading as far as
         that moves the farthest point) and the whole map."""
         spec = self.extractor.bev.spec
         self._odometer += step
         recent = [d for d in self._lost_at if self._odometer - d <= spec.x_max - spec.x_min]
-        self._lost_at = [*recent, self._odometer] if status == "lost" else recent
+        self._lost_at = [*recent, self._odometer] if lost else recent
         if not (self.settings.recovery and len(self._lost_at) >= LOST_FRAMES):
             return
         radius = max(3.0 * float(np.sqrt(np.linalg.eigvalsh(self._cov[:2, :2])[-1])), spec.x_max - spec.x_min)
