@@ -16,7 +16,8 @@ from typing import TypeVar
 
 from lanebench.recording import MapInfo
 
-SOURCES = ("lanebench.features.aerial", "lanebench.features.segment", "lanebench.lanemap")  # code of the products
+# code of the products (the pipeline chooses what goes in: the LaneMap's unknown regions, its band)
+SOURCES = ("lanebench.features.aerial", "lanebench.features.segment", "lanebench.lanemap", "lanebench.pipeline")
 T = TypeVar("T")
 
 

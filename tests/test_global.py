@@ -12,7 +12,7 @@ import pytest
 
 from lanebench.config import compose
 from lanebench.geometry import relative
-from lanebench.lanemap import LaneMap
+from lanebench.lanemap import LaneMap, with_colour
 from lanebench.localizers import FrameInput
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow, branch_and_bound
 from lanebench.pipeline import build_pipeline
@@ -84,6 +84,18 @@ def test_branch_and_bound_equals_exhaustive_search() -> None:
     best = np.flatnonzero(brute == brute.max())
     poses = g.pose(angles, a[best], ix[best], iy[best])
     assert np.hypot(*(poses[0, :2] - truth[:2])) < 2 * g.cell
+
+
+def test_colour_codes_search_by_their_line_class() -> None:
+    """On a map with yellow the tracker's class codes carry the colour (lanemap.with_colour): the search scores
+    them by their line class, the same as the plain codes (it once indexed past its grids)."""
+    lanemap, paint = bend_road()
+    truth = np.array([0.75, 0.37, -0.03])
+    gs = searcher(lanemap)
+    pts, cls = gs.thin(*view(lanemap, paint, truth))
+    plain = gs.search(pts, cls, gs.margin(len(pts), 0.999), 4)
+    yellow = gs.search(pts, with_colour(cls, np.ones(len(cls), np.int8)), gs.margin(len(pts), 0.999), 4)
+    assert np.array_equal(plain.poses, yellow.poses) and np.array_equal(plain.scores, yellow.scores)
 
 
 def test_global_search_finds_the_true_pose_on_a_non_symmetric_map() -> None:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lanebench.features.segment import grid_downsample
-from lanebench.lanemap import LaneMap, LineClass
+from lanebench.lanemap import N_LINE, LaneMap, LineClass
 
 QUANTA = 255  # grid values are stored as uint8 (as Cartographer stores uint16): sums are exact integers
 BATCH = 2048  # nodes expanded per branch-and-bound step (vectorised)
@@ -185,7 +185,8 @@ class LikelihoodGrids:
         y = s * points[None, :, 0] + c * points[None, :, 1]
         kx = np.floor(x / self.cell + 0.5).astype(np.int64) + self.pad
         ky = np.floor(y / self.cell + 0.5).astype(np.int64) + self.pad
-        return np.asarray(classes, np.int64)[None, :] * (NY * NX) + ky * NX + kx
+        line = np.asarray(classes, np.int64) % N_LINE  # the grids are per line class: a colour code searches its line class
+        return line[None, :] * (NY * NX) + ky * NX + kx
 
     def score(self, offsets: np.ndarray, level: int, a: np.ndarray, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
         """Integer score (quanta) at `level` of the nodes (heading index a, cell ix, iy): an upper bound of every
