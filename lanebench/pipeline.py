@@ -126,10 +126,8 @@ class Pipeline:
         lane_width = self.lane_width
         require(lane_width is not None, "extractor.lane_width", "extractor.mount=estimated needs dataset.yaml lane_width")
         assert lane_width is not None
-        res = max(self.extractor.bev.spec.resolution, self.map_resolution)
-        registration = FieldRegistration(
-            self.lanemap, MountModel(self.recording.camera, self.scale), map_settings(self.lanemap, res, lane_width)
-        )
+        model = map_settings(self.lanemap, self.extractor.bev.spec.resolution, lane_width)
+        registration = FieldRegistration(self.lanemap, MountModel(self.recording.camera, self.scale), model)
         spread = MountFilter(np.radians(s.mount_sigma_deg), np.radians(s.mount_rate_deg_s))
         return MountEstimator(registration, spread, weak_pose_information(lane_width), point_cell(self.lanemap))
 

@@ -42,9 +42,9 @@ class MountFilter:
         var = 1.0 / (1.0 / var_walk + 1.0 / self.sigma**2)
         return var * self.mean / var_walk, var
 
-    def update(self, prior_mean: np.ndarray, prior_var: np.ndarray, fit: FieldFit, seen: ObservableMount | None) -> None:
+    def update(self, prior_mean: np.ndarray, prior_var: np.ndarray, fit: FieldFit | None, seen: ObservableMount | None) -> None:
         """Take a fit's mount where the frame pinned it; directions it did not pin keep the prior's spread."""
-        if seen is None or not seen.any:
+        if fit is None or seen is None or not seen.any:
             self.mean, self.var = prior_mean.copy(), prior_var.copy()
             return
         held = np.eye(2) - seen.basis @ seen.basis.T
@@ -74,12 +74,9 @@ class MountEstimator:
         cls = np.full(len(few), LineClass.UNKNOWN, np.int8)
         state = np.r_[predicted, mean]
         seen = self.field.observable_mount(few, cls, state, self.weak_pose_information)
-        if seen is None or not seen.any:
-            self.filter.mean, self.filter.var = mean, var
-        else:
-            info = np.zeros((5, 5))
-            info[:3, :3] = self.weak_pose_information
-            info[3:, 3:] = np.diag(1.0 / var)
-            fit = self.field.fit(few, cls, state, Prior(state, info), free_mount=True, observable=seen)
-            self.filter.update(mean, var, fit, seen)
+        fit = None
+        if seen is not None and seen.any:
+            prior = Prior.of(state, self.weak_pose_information, var)
+            fit = self.field.fit(few, cls, state, prior, free_mount=True, observable=seen)
+        self.filter.update(mean, var, fit, seen)
         return self.field.mount.apply(points, self.filter.mean), self.filter.mean.copy()

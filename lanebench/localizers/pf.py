@@ -200,8 +200,8 @@ class ParticleFilter:
     def __post_init__(self) -> None:
         s = self.settings
         s.validate()
-        res = max(self.extractor.bev.spec.resolution, self.lanemap.info.resolution)
-        model, self.fine_cell = map_settings(self.lanemap, res, self.lane_width), point_cell(self.lanemap)
+        model = map_settings(self.lanemap, self.extractor.bev.spec.resolution, self.lane_width)
+        self.fine_cell = point_cell(self.lanemap)
         # the registration uses the robust tracker's points (`correlation` per marking-width square); the
         # particles are weighted with one point per square, each an independent measurement (a quarter of the lookups)
         self.cell = self.fine_cell * float(np.sqrt(model.correlation))
@@ -518,10 +518,9 @@ class ParticleFilter:
         s = self.settings
         res = self.lanemap.info.resolution
         floor = np.diag([res**2, res**2, (res / lever) ** 2])  # the map cannot resolve finer
-        info = np.zeros((5, 5))
-        info[:3, :3] = np.linalg.inv(prior_mode.covariance + floor)
-        info[3:, 3:] = np.eye(2) / np.radians(s.mount_sigma_deg) ** 2
-        prior = Prior(np.r_[prior_mode.mean, 0.0, 0.0], info)
+        prior = Prior.of(
+            np.r_[prior_mode.mean, 0.0, 0.0], np.linalg.inv(prior_mode.covariance + floor), np.radians(s.mount_sigma_deg) ** 2
+        )
         weak = weak_pose_information(self.lane_width)
         seen = self.field.observable_mount(pts, cls, prior.mean, weak) if self.field.estimate_mount else None
         free = seen is not None and seen.any

@@ -149,12 +149,11 @@ class RobustLocalizer:
     def __post_init__(self) -> None:
         s = self.settings
         s.validate()
-        res = max(self.extractor.bev.spec.resolution, self.lanemap.info.resolution)
         self.cell = point_cell(self.lanemap)
         self.field = FieldRegistration(
             self.lanemap,
             self.mount_model,
-            map_settings(self.lanemap, res, self.lane_width),
+            map_settings(self.lanemap, self.extractor.bev.spec.resolution, self.lane_width),
             estimate_mount=s.mount == "estimated",
         )
         self.mount_filter = MountFilter(np.radians(s.mount_sigma_deg), np.radians(s.mount_rate_deg_s))
@@ -199,20 +198,15 @@ class RobustLocalizer:
 
     def _prior(self, predicted: np.ndarray, cov: np.ndarray, dt: float) -> Prior:
         mean_m, var_m = self.mount_filter.prior(dt)
-        info = np.zeros((5, 5))
-        info[:3, :3] = np.linalg.inv(cov) if self.settings.fusion else self._weak_pose_information()
-        info[3:, 3:] = np.diag(1.0 / var_m)
-        return Prior(np.r_[predicted, mean_m], info)
+        pose_information = np.linalg.inv(cov) if self.settings.fusion else self._weak_pose_information()
+        return Prior.of(np.r_[predicted, mean_m], pose_information, var_m)
 
     def _weak_pose_information(self) -> np.ndarray:
         return weak_pose_information(self.lane_width)
 
     def registration_prior(self, pose: np.ndarray) -> Prior:
         """Registration alone from `pose`: the weak pose prior and camera.yaml's mount with its calibration spread."""
-        info = np.zeros((5, 5))
-        info[:3, :3] = self._weak_pose_information()
-        info[3:, 3:] = np.eye(2) / np.radians(self.settings.mount_sigma_deg) ** 2
-        return Prior(np.r_[pose, 0.0, 0.0], info)
+        return Prior.of(np.r_[pose, 0.0, 0.0], self._weak_pose_information(), np.radians(self.settings.mount_sigma_deg) ** 2)
 
     def _starts(self, predicted: np.ndarray, cov: np.ndarray, bound: float) -> list[np.ndarray]:
         """One dash period ahead of and behind the prediction, unless the prior alone rules the shift out:

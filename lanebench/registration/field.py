@@ -42,6 +42,14 @@ class Prior:
     mean: np.ndarray
     information: np.ndarray
 
+    @classmethod
+    def of(cls, state: np.ndarray, pose_information: np.ndarray, mount_variance: np.ndarray) -> Prior:
+        """At `state`: `pose_information` (3, 3) on the pose and independent variances on pitch and roll."""
+        info = np.zeros((5, 5))
+        info[:3, :3] = pose_information
+        info[3:, 3:] = np.diag(1.0 / np.broadcast_to(np.asarray(mount_variance, dtype=np.float64), (2,)))
+        return cls(np.asarray(state, dtype=np.float64), info)
+
 
 @dataclass(frozen=True)
 class ObservableMount:
@@ -93,11 +101,13 @@ def point_cell(lanemap: LaneMap) -> float:
     return lanemap.stats.marking_width / 2
 
 
-def map_settings(lanemap: LaneMap, resolution: float, lane_width: float) -> FieldSettings:
-    """The residual model on a map: from its measured marking width, the pixel size and the lane width."""
+def map_settings(lanemap: LaneMap, bev_resolution: float, lane_width: float) -> FieldSettings:
+    """The residual model on a map: from its measured marking width, the coarser of the BEV's and the map's
+    pixel, and the lane width."""
     w = lanemap.stats.marking_width
+    pixel = max(bev_resolution, lanemap.info.resolution)
     return FieldSettings(
-        sigma=float(np.hypot(w / np.sqrt(12), resolution)),  # uniform paint width + pixel
+        sigma=float(np.hypot(w / np.sqrt(12), pixel)),  # uniform paint width + pixel
         gate=lane_width / 4,  # farther than a quarter lane from its line: belongs to no line
         correlation=(w / point_cell(lanemap)) ** 2,
     )
