@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from functools import cached_property
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from omegaconf import DictConfig
@@ -44,6 +44,8 @@ from lanebench.recording import MapInfo, Recording
 from lanebench.registration import make_backend
 from lanebench.registration.field import FieldRegistration, map_settings, point_cell, weak_pose_information
 from lanebench.scale import AUTO, TAPE, RoadScale, is_auto, resolve, road_scale
+
+S = TypeVar("S")  # a localizer's settings dataclass
 
 
 @dataclass
@@ -123,53 +125,44 @@ class Pipeline:
     def mount_estimator(self) -> MountEstimator:
         """Per-frame pitch / roll from this map for a method that registers the pose on its own."""
         s = RobustSettings()
-        lane_width = self.lane_width
-        require(lane_width is not None, "extractor.lane_width", "extractor.mount=estimated needs dataset.yaml lane_width")
-        assert lane_width is not None
+        lane_width = self.required_lane_width("extractor.mount=estimated")
         model = map_settings(self.lanemap, self.extractor.bev.spec.resolution, lane_width)
         registration = FieldRegistration(self.lanemap, MountModel(self.recording.camera, self.scale), model)
         spread = MountFilter(np.radians(s.mount_sigma_deg), np.radians(s.mount_rate_deg_s))
         return MountEstimator(registration, spread, weak_pose_information(lane_width), point_cell(self.lanemap))
 
+    def method_settings(self, kind: type[S], name: str, **overrides: Any) -> S:
+        """Settings of localizer `name`: the configured ones when it is the configured localizer, else its
+        defaults, with `overrides` on top."""
+        configured = str(self.cfg.localizer.name) == name
+        base = to_dataclass(kind, self.cfg.localizer, "localizer", ignore=SHARED_KEYS) if configured else kind()
+        return replace(base, **overrides)
+
+    def required_lane_width(self, who: str) -> float:
+        """The lane width, or a one-line error naming `who` needs it."""
+        lane_width = self.lane_width
+        require(lane_width is not None, "extractor.lane_width", f"{who} needs dataset.yaml lane_width or extractor.lane_width")
+        return float(lane_width)  # type: ignore[arg-type]
+
     def robust(self, **settings: Any) -> RobustLocalizer:
         """The robust tracker on this map; `settings` override RobustSettings fields."""
-        base = (
-            to_dataclass(RobustSettings, self.cfg.localizer, "localizer", ignore=SHARED_KEYS)
-            if str(self.cfg.localizer.name) == "robust"
-            else RobustSettings()
-        )
-        require(
-            self.lane_width is not None,
-            "extractor.lane_width",
-            "the robust tracker needs dataset.yaml lane_width or extractor.lane_width",
-        )
         return RobustLocalizer(
             self.lanemap,
             self.extractor,
             MountModel(self.recording.camera, self.scale),
-            float(self.lane_width),  # type: ignore[arg-type]
-            replace(base, **settings),
+            self.required_lane_width("the robust tracker"),
+            self.method_settings(RobustSettings, "robust", **settings),
             self.lanemap.unknown,
         )
 
     def particle_filter(self, **settings: Any) -> ParticleFilter:
         """The particle filter on this map, seeded from cfg.seed; `settings` override PFSettings fields."""
-        base = (
-            to_dataclass(PFSettings, self.cfg.localizer, "localizer", ignore=SHARED_KEYS)
-            if str(self.cfg.localizer.name) == "pf"
-            else PFSettings()
-        )
-        require(
-            self.lane_width is not None,
-            "extractor.lane_width",
-            "the particle filter needs dataset.yaml lane_width or extractor.lane_width",
-        )
         return ParticleFilter(
             self.lanemap,
             self.extractor,
             MountModel(self.recording.camera, self.scale),
-            float(self.lane_width),  # type: ignore[arg-type]
-            replace(base, **settings),
+            self.required_lane_width("the particle filter"),
+            self.method_settings(PFSettings, "pf", **settings),
             self.aerial.unknown,
             seed_value=int(self.cfg.seed),
         )
