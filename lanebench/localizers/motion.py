@@ -50,11 +50,17 @@ def step_covariance(step: np.ndarray, dt: float, noise: MotionNoise) -> np.ndarr
     return np.diag([s_t**2, s_t**2, s_r**2])
 
 
-def propagate(pose: np.ndarray, cov: np.ndarray, step: np.ndarray, step_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pose ∘ step and its first-order covariance (Jacobians of the SE(2) composition)."""
+def composition_jacobians(pose: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(d(pose ∘ step)/d pose, d(pose ∘ step)/d step), both 3x3; the second is the pose's rotation."""
     c, s = np.cos(pose[2]), np.sin(pose[2])
     f = np.array([[1.0, 0.0, -s * step[0] - c * step[1]], [0.0, 1.0, c * step[0] - s * step[1]], [0.0, 0.0, 1.0]])
     g = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return f, g
+
+
+def propagate(pose: np.ndarray, cov: np.ndarray, step: np.ndarray, step_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose ∘ step and its first-order covariance (Jacobians of the SE(2) composition)."""
+    f, g = composition_jacobians(pose, step)
     return compose(pose, step), f @ cov @ f.T + g @ step_cov @ g.T
 
 
@@ -155,9 +161,7 @@ class MotionModel:
         """Constant twist over `dt`: the joint (pose, twist) prediction of the Kalman filter."""
         n = self.velocity_noise
         step = self._velocity * dt
-        c, s = np.cos(pose[2]), np.sin(pose[2])
-        f = np.array([[1.0, 0.0, -s * step[0] - c * step[1]], [0.0, 1.0, c * step[0] - s * step[1]], [0.0, 0.0, 1.0]])
-        g = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        f, g = composition_jacobians(pose, step)
         jac = np.block([[f, g * dt], [np.zeros((3, 3)), np.eye(3)]])
         joint = np.block([[cov, self._cross], [self._cross.T, self._velocity_cov]])
         slip = step_covariance(step, dt, MotionNoise(n.trans_per_m, n.rot_per_rad, n.rot_per_m, 0.0, 0.0))

@@ -47,7 +47,7 @@ from lanebench.features.segment import grid_downsample
 from lanebench.geometry import relative, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
 from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
-from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, step_covariance
+from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, composition_jacobians, step_covariance
 from lanebench.localizers.robust import RobustSettings, marking_points, weakest_std
 from lanebench.registration.field import FieldFit, FieldRegistration, Prior, map_settings, point_cell, weak_pose_information
 
@@ -302,8 +302,7 @@ class ParticleFilter:
         base = self._estimate if self._estimate is not None else np.zeros(3)  # the motion filter's last estimate
         predicted, cov_pred = self.motion.predict(base, np.zeros((3, 3)), frame.timestamp, frame.odometry_step)
         step = relative(base, predicted)
-        c, si = np.cos(base[2]), np.sin(base[2])
-        turn = np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
+        turn = composition_jacobians(base, step)[1]
         step_cov = turn.T @ cov_pred @ turn  # the step's spread in the vehicle frame the particles move in
         self._resolved = self.motion.resolve(frame.odometry_step is not None)
         seen = frame.features is not None and self._previous_bev is not None
