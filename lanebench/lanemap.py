@@ -413,11 +413,13 @@ class LaneMap:
             yellow_width=None if w_yellow is None else w_yellow * res,
         )
         band_px = None if band is None else band / res
-        ridges = _ridges(classes, max(1.0, w_mark))
         radius = max(1, round(2 * w_mark))  # within two marking widths (the paint's blur) of an unknown region
+        ridges = {  # per class: ridge rows, cols, normals, and whether each is near an unknown region (once per class)
+            c: (rows, cols, normal, _near(unknown, rows, cols, radius))
+            for c, (rows, cols, normal) in _ridges(classes, max(1.0, w_mark)).items()
+        }
 
-        def table(rows: np.ndarray, cols: np.ndarray, normal: np.ndarray) -> NearestTable:
-            open_end = _near(unknown, rows, cols, radius)
+        def table(rows: np.ndarray, cols: np.ndarray, normal: np.ndarray, open_end: np.ndarray) -> NearestTable:
             if open_end.any():  # the structure tensor at a cut end sees the end cap: take the direction of the ridge behind it
                 normal = normal.copy()
                 normal[open_end] = _ridge_normals(np.column_stack([cols, rows]), np.flatnonzero(open_end), 4.0 * w_mark)
@@ -433,10 +435,9 @@ class LaneMap:
                 tables.update({c + N_LINE * (1 + colour): tables[c] for c in LineClass})
                 continue
 
-            def of_colour(c: LineClass, colour: Colour = colour) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-                rows, cols, normal = ridges[c]
-                keep = kept_yellow[rows, cols] == (colour == Colour.YELLOW)
-                return rows[keep], cols[keep], normal[keep]
+            def of_colour(c: LineClass, colour: Colour = colour) -> tuple[np.ndarray, ...]:
+                keep = kept_yellow[ridges[c][0], ridges[c][1]] == (colour == Colour.YELLOW)
+                return tuple(a[keep] for a in ridges[c])
 
             anything = table(*of_colour(LineClass.UNKNOWN))
             for c in LineClass:
