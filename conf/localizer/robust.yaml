@@ -23,8 +23,8 @@ velocity_noise:               # the same for constant velocity (repeats the last
 init_sigma_xy: auto           # metres: how far the first pose may be off (tape: 0.03)
 init_sigma_yaw_deg: 3.0
 mount: estimated              # estimated (pitch and roll per frame, jointly with the pose) | fixed (camera.yaml)
-mount_sigma_deg: 2.0          # std of the camera's pitch / roll about camera.yaml
-mount_rate_deg_s: 10.0        # how fast pitch / roll may change
+mount_sigma_deg: 2.0          # first guess of the std of the camera's pitch / roll about camera.yaml (then measured)
+mount_rate_deg_s: 10.0        # first guess of how fast pitch / roll change (then measured)
 class_aware: true             # solid matches solid, dashed matches dashed (false: all markings alike)
 dash_candidates: true         # also start one dash period ahead and behind the prediction
 selection: posterior          # posterior (field likelihood x motion prior) | likelihood (best fit alone)

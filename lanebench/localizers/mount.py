@@ -2,15 +2,17 @@
 that do not register the mount jointly with the pose.
 
 The mount wobbles about camera.yaml's calibration, so its prior is the last estimate plus a random
-walk, pulled towards the calibration (`MountFilter`). The robust tracker frees the mount inside its own
-registration; the paper's localizer (`extractor.mount=estimated`) and other methods use
-`MountEstimator`: one likelihood-field registration from the prediction, with a pose prior weak enough
-not to matter, frees only the mount directions the frame pins apart from the pose, and the points
-are re-projected with the filtered estimate before the method's own registration.
+walk, pulled towards the calibration by the spread the filter has measured (`MountFilter`). The robust
+tracker frees the mount inside its own registration, in every direction, under that prior; the paper's
+localizer (`extractor.mount=estimated`) and other methods use `MountEstimator`: one likelihood-field
+registration from the prediction, with a pose prior weak enough not to matter, frees only the mount
+directions the frame pins apart from the pose, and the points are re-projected with the filtered
+estimate before the method's own registration.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,12 +22,39 @@ from lanebench.lanemap import LineClass
 from lanebench.registration.field import FieldFit, FieldRegistration, ObservableMount, Prior
 
 
+def _measured_scale(first_guess: float, weight_s: float, samples: np.ndarray, sample_s: float) -> np.ndarray:
+    """(2,) a spread measured from per-axis samples (rows; nan where an axis had none; `sample_s` seconds
+    apart), averaged in log with `first_guess` weighing `weight_s` seconds. The median of squares (0.455
+    variance for a Gaussian) keeps a few biased readings from widening it; the readings' own noise stays in
+    (their stated variance is conservative: pixels of one marking are correlated), so the spread errs wide."""
+    n = np.sum(np.isfinite(samples), axis=0)
+    if len(samples) == 0 or not n.any():
+        return np.full(2, first_guess)
+    var = np.array(
+        [np.median(c[np.isfinite(c)] ** 2) / 0.4549 if k else first_guess**2 for c, k in zip(samples.T, n, strict=True)]
+    )
+    var = np.maximum(var, (0.01 * first_guess) ** 2)
+    weight = n * sample_s  # seconds of samples per axis
+    log_var = (weight_s * np.log(first_guess**2) + weight * np.log(var)) / (weight_s + weight)
+    return np.sqrt(np.exp(log_var))
+
+
 @dataclass
 class MountFilter:
-    """Pitch / roll offsets from camera.yaml (radians): mean and per-axis variance between frames."""
+    """Pitch / roll offsets from camera.yaml (radians): mean and per-axis variance between frames.
 
-    sigma: float  # calibration spread (radians)
-    rate: float  # how fast the mount may change (radians per second)
+    How far the mount strays from the calibration (`spread`) and how fast it moves (`walk`) are measured,
+    not assumed: the configured `sigma` and `rate` are first guesses worth `prior_s` seconds of frames,
+    and every frame that pins the mount by itself adds its own reading of the offset. Over the last
+    `horizon_s` seconds, the readings' robust second moment is the spread and that of their frame-to-frame
+    change the rate. A camera that does not wobble ends with a tight
+    prior, so that a frame which cannot tell the mount from the pose (a bend) cannot trade one for the
+    other; one that wobbles keeps a prior as wide and as quick as its wobble."""
+
+    sigma: float  # first guess of the calibration spread (radians)
+    rate: float  # first guess of how fast the mount changes (radians per second)
+    prior_s: float = 1.0  # seconds of frames the first guesses weigh
+    horizon_s: float = 10.0  # seconds of readings remembered
     mean: np.ndarray = field(init=False)
     var: np.ndarray = field(init=False)
 
@@ -35,20 +64,71 @@ class MountFilter:
     def reset(self) -> None:
         self.mean = np.zeros(2)
         self.var = np.full(2, self.sigma**2)
+        self._readings: deque[tuple[float, np.ndarray]] = deque()  # (time, reading): nan where not pinned
+        self._time = 0.0
+        self._dt = 0.0
+
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times, (n, 2) readings) of the horizon."""
+        return np.array([t for t, _ in self._readings]), np.array([z for _, z in self._readings]).reshape(-1, 2)
+
+    @property
+    def spread(self) -> np.ndarray:
+        """(2,) measured std of the pitch and roll offsets about the calibration (radians)."""
+        t, z = self._arrays()
+        return _measured_scale(self.sigma, self.prior_s, z, self._sample_s(t))
+
+    @property
+    def walk(self) -> np.ndarray:
+        """(2,) measured std of the pitch and roll rates (radians per second), from consecutive readings."""
+        t, z = self._arrays()
+        return _measured_scale(self.rate, self.prior_s, np.diff(z, axis=0) / np.diff(t)[:, None], self._sample_s(t))
+
+    @staticmethod
+    def _sample_s(t: np.ndarray) -> float:
+        """Mean seconds between the readings' frames."""
+        return float(np.mean(np.diff(t))) if len(t) > 1 else 0.0
 
     def prior(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(mean, variance) of this frame's mount: last estimate + random walk, pulled to the calibration."""
-        var_walk = self.var + (self.rate * dt) ** 2
-        var = 1.0 / (1.0 / var_walk + 1.0 / self.sigma**2)
+        self._dt = dt
+        var_walk = self.var + (self.walk * dt) ** 2
+        var = 1.0 / (1.0 / var_walk + 1.0 / self.spread**2)
         return var * self.mean / var_walk, var
 
-    def update(self, prior_mean: np.ndarray, prior_var: np.ndarray, fit: FieldFit | None, seen: ObservableMount | None) -> None:
-        """Take a fit's mount where the frame pinned it; directions it did not pin keep the prior's spread."""
+    def update(
+        self,
+        prior_mean: np.ndarray,
+        prior_var: np.ndarray,
+        fit: FieldFit | None,
+        seen: ObservableMount | None,
+        pinned: ObservableMount | None = None,
+    ) -> None:
+        """Take a fit's mount in the directions it freed (`seen`); the others keep the prior's spread. The
+        measured spread learns from the directions the frame pinned by itself (`pinned`, default `seen`):
+        where the frame cannot tell the mount from the pose (a single arc), the fit's mount is the prior's
+        and the data's small biases, not a measurement of the wobble."""
         if fit is None or seen is None or not seen.any:
             self.mean, self.var = prior_mean.copy(), prior_var.copy()
-            return
-        held = np.eye(2) - seen.basis @ seen.basis.T
-        self.mean, self.var = fit.mount, np.diag(fit.covariance[3:, 3:] + held @ np.diag(prior_var) @ held).copy()
+        else:
+            held = np.eye(2) - seen.basis @ seen.basis.T
+            self.mean, self.var = fit.mount, np.diag(fit.covariance[3:, 3:] + held @ np.diag(prior_var) @ held).copy()
+        pinned = seen if pinned is None else pinned
+        self._time += self._dt
+        if fit is not None and pinned is not None and pinned.any:
+            self._learn(prior_mean, prior_var, fit, np.sum(pinned.basis**2, axis=1))
+
+    def _learn(self, prior_mean: np.ndarray, prior_var: np.ndarray, fit: FieldFit, pinned: np.ndarray) -> None:
+        """Add a frame's reading of the mount: the fit's posterior with the mount prior taken out (information
+        subtracted) is the frame's own reading (`pinned`: per axis, whether the frame pinned it alone)."""
+        post_var = np.diag(fit.covariance[3:, 3:])
+        info = 1.0 / np.maximum(post_var, 1e-300) - 1.0 / prior_var
+        ok = (info > 0) & (pinned > 0.5)
+        r = 1.0 / np.where(ok, info, 1.0)
+        z = r * (fit.mount / np.maximum(post_var, 1e-300) - prior_mean / prior_var)
+        self._readings.append((self._time, np.where(ok, z, np.nan)))
+        while self._readings and self._readings[0][0] < self._time - self.horizon_s:
+            self._readings.popleft()
 
 
 @dataclass

@@ -82,8 +82,8 @@ class RobustSettings:
     init_sigma_xy: float = 0.03  # metres: how far the first pose may be off
     init_sigma_yaw_deg: float = 3.0
     mount: str = "estimated"  # estimated (pitch and roll per frame) | fixed (camera.yaml)
-    mount_sigma_deg: float = 2.0  # std of the camera's pitch / roll about camera.yaml
-    mount_rate_deg_s: float = 10.0  # how fast pitch / roll may change
+    mount_sigma_deg: float = 2.0  # first guess of the std of the pitch / roll about camera.yaml (then measured)
+    mount_rate_deg_s: float = 10.0  # first guess of how fast pitch / roll change (then measured)
     class_aware: bool = True  # match solid to solid and dashed to dashed (off: every marking alike)
     dash_candidates: bool = True  # also start one dash period ahead and behind
     selection: str = "posterior"  # posterior (likelihood x prior) | likelihood (ignores the prior, like lowest RMSE)
@@ -272,17 +272,12 @@ class RobustLocalizer:
             ]
             chosen = self._select(fits)
             best = fits[chosen]
-        cov = best.covariance[:3, :3]
-        # The mount directions this frame could not pin stay uncertain, and so does the pose: the reported
-        # covariance considers them. The filter and the health grade keep the fit's own: that error is slow
-        # (the mount wobbles smoothly), and feeding it to the motion model as fresh noise every frame loosened
-        # the prior until the pose slid along single arcs (rectangle at 30 fps, constant velocity: 94 -> 43 %);
-        # and a first frame, its mount still at the calibration's spread, is not lost.
-        reported = cov + seen.held_spread(prior) if seen is not None else cov
+        cov = best.covariance[:3, :3]  # the mount was free in the fit: its uncertainty is in the pose's marginal
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
         status, degeneracy = self._health(best, cov, innovation, lever)
         self._pose, self._cov = best.pose, cov
-        self.mount_filter.update(prior.mean[3:], 1.0 / np.diag(prior.information)[3:], fits[0], seen)
+        pinned = self.field.observable_mount(pts, cls, fits[0].state, self._weak_pose_information()) if seen else None
+        self.mount_filter.update(prior.mean[3:], 1.0 / np.diag(prior.information)[3:], fits[0], seen, pinned)
         self.motion.observe(frame.timestamp, best.pose, cov)
         self._previous_bev = frame.features.bev
         numbers = {
@@ -299,7 +294,7 @@ class RobustLocalizer:
             "degeneracy": degeneracy,
             "pitch_offset_deg": float(np.degrees(best.mount[0])),
             "roll_offset_deg": float(np.degrees(best.mount[1])),
-            **covariance_columns(reported),
+            **covariance_columns(cov),
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
         # a lost frame calls for a search only when its evidence contradicts the prediction: a correction the
@@ -307,11 +302,16 @@ class RobustLocalizer:
         # hides half the markings leaves a tracker that agrees with its prediction: the unseen trefoil's lap end)
         contradicts = innovation > self._innovation_limit or best.inlier_fraction < 0.5 * s.min_fit_fraction
         self._watch(status == "lost" and contradicts, float(np.hypot(*(best.pose[:2] - origin))))
-        return Estimate(frame.index, best.pose, predicted, status, reported, numbers, view, time.perf_counter() - t0)
+        return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
     def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
-        """The mount directions this frame's cloud alone (the weak pose prior) shows, or None."""
-        return self.field.observable_mount(pts, cls, state, self._weak_pose_information())
+        """The mount directions the tracker frees with the pose (None: no points): every one. Where the frame
+        cannot tell the mount from the pose (a single arc), the mount filter's measured spread and the motion
+        prior decide; holding such a direction at a stale value instead put the whole pitch error into the
+        heading (oval, ±1.5° wobble, 10 fps, constant velocity: 91.7 % of frames within 5 cm / 2°)."""
+        if len(pts) == 0:
+            return None
+        return ObservableMount.every(self.field.mount.jacobian(pts, state[3:])[1])
 
     # ------------------------------------------------------------------ global initialisation and recovery
 

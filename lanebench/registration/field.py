@@ -53,24 +53,20 @@ class Prior:
 
 @dataclass(frozen=True)
 class ObservableMount:
-    """The mount directions a cloud pins (orthonormal (2, k) basis in pitch / roll, k = 0 for none), its
-    mount derivative and the cloud's (5, 5) information at the state it was computed at."""
+    """The mount directions a cloud pins (orthonormal (2, k) basis in pitch / roll, k = 0 for none) and its
+    mount derivative."""
 
     jacobian: np.ndarray  # (N, 2, 2) derivative of each point by (pitch, roll)
     basis: np.ndarray
-    information: np.ndarray
+
+    @classmethod
+    def every(cls, jacobian: np.ndarray) -> ObservableMount:
+        """Both directions free: for a method whose mount prior holds what a frame cannot pin."""
+        return cls(jacobian, np.eye(2))
 
     @property
     def any(self) -> bool:
         return self.basis.shape[1] > 0
-
-    def held_spread(self, prior: Prior) -> np.ndarray:
-        """(3, 3) pose covariance the mount directions left at the prior add (a considered parameter): the pose
-        shift each held direction causes, times the prior's spread along it."""
-        held = np.eye(2) - self.basis @ self.basis.T
-        spread = held @ np.diag(1.0 / np.diag(prior.information)[3:]) @ held
-        shift = np.linalg.solve(self.information[:3, :3] + prior.information[:3, :3], self.information[:3, 3:])
-        return shift @ spread @ shift.T
 
 
 @dataclass(frozen=True)
@@ -199,11 +195,11 @@ class FieldRegistration:
         marginal = info[3:, 3:] - info[3:, :3] @ np.linalg.solve(info[:3, :3] + pose_information, info[:3, 3:])
         motion = np.einsum("nik,nil->kl", jm, jm) / len(points)  # mean squared point motion per mount direction
         if not (np.isfinite(marginal).all() and np.isfinite(motion).all()):  # points off the map: nothing pinned
-            return ObservableMount(jm, np.zeros((2, 0)), np.nan_to_num(info))
+            return ObservableMount(jm, np.zeros((2, 0)))
         # per direction v: information v'Mv against point motion v'Dv; pinned when the motion's std is below sigma
         ratio, vecs = scipy.linalg.eigh(marginal, motion + 1e-12 * np.trace(motion) * np.eye(2))
         pinned = vecs[:, ratio * s.sigma**2 > 1.0]
-        return ObservableMount(jm, np.linalg.qr(pinned)[0] if pinned.shape[1] else pinned, info)
+        return ObservableMount(jm, np.linalg.qr(pinned)[0] if pinned.shape[1] else pinned)
 
     def cost(self, e: np.ndarray, inlier: np.ndarray) -> float:
         """Robust negative log-likelihood of the residuals (outliers cost as much as the gate)."""
