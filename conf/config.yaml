@@ -45,7 +45,7 @@ hydra:
         python -m lanebench +sweep=roi                        # multirun over ROI sizes + table
 
       Options with a fixed set of values (every other value is a number, a path or true/false):
-        dataset=synthetic|folder          dataset.world.track=oval|kidney|rectangle|trefoil|tiles4x3|tiles6x3   dataset.strict=false|true
+        dataset=synthetic|folder          dataset.world.track=oval|kidney|rectangle|trefoil|teardrop|tiles4x3|tiles6x3   dataset.strict=false|true
         dataset.world.preset=tape|duckietown|road             extractor.classes=auto|[white]|[white,yellow]
         (a metric knob set to auto derives from the recording's lane width, marking width, map resolution, camera height)
         dataset.world.frame_format=jpg|png                     extractor.onboard.scale=<number>|auto

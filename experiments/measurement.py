@@ -5,9 +5,12 @@ No localizer can be more accurate than the lane cloud it registers. For camera w
 its true pose: the paper's ICP (K = 1, camera.yaml's mount), the robust tracker's likelihood-field
 registration with camera.yaml's mount, and the same with the per-frame pitch / roll estimated
 jointly: in the directions the frame pins apart from the pose (the robust tracker's rule; the others
-stay at camera.yaml's, with no earlier frame to carry them), and in every direction. Recordings are whole
-laps at 3 fps (about 100 frames spread around each lap).
-Writes results/measurement.md and measurement.png.
+stay at camera.yaml's, with no earlier frame to carry them; the rule of `extractor.mount=estimated` for
+the paper's localizer), and in every direction (the robust tracker frees every direction, under a prior
+carried from frame to frame). Recordings are whole laps at 3 fps (about 100 frames spread around each lap).
+Then the robust tracker itself on whole laps at 10 fps with the wobble at 0, 0.7 and 1.5°, with odometry
+and with constant velocity: does its success hold when the camera wobbles?
+Writes results/measurement.md, measurement_tracker.md and measurement.png.
 
     python experiments/measurement.py            # about 10 minutes on 2 cores
     python experiments/measurement.py --smoke    # 2 amplitudes, 12 frames, one track
@@ -15,6 +18,7 @@ Writes results/measurement.md and measurement.png.
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from collections.abc import Sequence
@@ -26,16 +30,25 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import TRACKS, command, parser, save_figure, write_table
+from common import QUIET, TRACKS, command, parser, run_cached, runs_dir, save_figure, write_table
 
 from lanebench.config import compose
 from lanebench.features.onboard import OnboardExtractor
 from lanebench.metrics import SuccessCriteria, frame_errors
 from lanebench.pipeline import Pipeline, build_pipeline
+from lanebench.registration.field import weak_pose_information
 
 AMPLITUDES = (0.0, 0.5, 1.0, 1.5, 2.0)
+TRACKER_AMPLITUDES = (0.0, 0.7, 1.5)
+MOTIONS = ("odometry", "constant_velocity")
+REPEATS = 3
 STRICT = SuccessCriteria(position_m=0.05, heading_deg=2.0)
-PINNED = "field, mount estimated (directions the frame pins)"  # the robust tracker's rule
+STRICT_OVERRIDES = ("metrics.success.position_m=0.05", "metrics.success.heading_deg=2.0")
+UNSEEN = (
+    "trefoil",
+    "teardrop",
+)  # trefoil: after the robust tracker (but seen while the mount prior was built); teardrop: after both
+PINNED = "field, mount estimated (directions the frame pins)"  # MountEstimator's rule (the paper's extractor.mount=estimated)
 EVERY = "field, mount estimated (every direction)"
 
 
@@ -56,6 +69,7 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
         EVERY: (estimating, "all"),
     }
     lw = float(pipe.lane_width)
+    weak = weak_pose_information(lw)
     poses: dict[str, list[np.ndarray]] = {"paper ICP (K=1), mount fixed": [], **{k: [] for k in methods}}
     times: dict[str, list[float]] = {k: [] for k in poses}
     pitch_err: dict[str, list[float]] = {k: [] for k in methods}
@@ -70,11 +84,14 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
         for name, (loc, directions) in methods.items():
             pts, cls, _ = loc.measurement(feats, gt)
             prior = loc.registration_prior(gt)
-            t0 = time.perf_counter()
-            seen = loc.observable_mount(pts, cls, prior.mean) if directions == "pinned" else None
-            free = directions == "all" or (seen is not None and seen.any)
-            fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=free, observable=seen)
-            times[name].append(time.perf_counter() - t0)
+            elapsed = []
+            for _ in range(REPEATS):  # one core shared with other work: the median of a few repeats
+                t0 = time.perf_counter()
+                seen = loc.field.observable_mount(pts, cls, prior.mean, weak) if directions == "pinned" else None
+                free = directions == "all" or (seen is not None and seen.any)
+                fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=free, observable=seen)
+                elapsed.append(time.perf_counter() - t0)
+            times[name].append(float(np.median(elapsed)))
             poses[name].append(fit.pose)
             pitch_err[name].append(abs(np.degrees(fit.mount[0]) - truth_mount.pitch_offset_deg[i]))
     out = []
@@ -116,15 +133,54 @@ def main(argv: Sequence[str] | None = None) -> None:
             print(pd.DataFrame(rows[-4:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
     table = pd.DataFrame(rows)
     fixed = table[table.method == "field, mount fixed"].set_index(["track", "wobble deg"])["ms per registration"]
-    est = table[table.method == PINNED].set_index(["track", "wobble deg"])["ms per registration"]
-    cost = float((est - fixed).median())
+    cost = {
+        m: float((table[table.method == m].set_index(["track", "wobble deg"])["ms per registration"] - fixed).median())
+        for m in (PINNED, EVERY)
+    }
     notes = (
         "One registration from the true pose on every frame; success = position error < 5 cm and heading error < 2°. "
-        f"Estimating pitch and roll costs {cost:.2f} ms per frame over the fixed-mount registration (median over recordings, "
-        "one core, the machine shared with other work)."
+        f"Estimating pitch and roll costs {cost[EVERY]:.2f} ms per frame over the fixed-mount registration in every "
+        f"direction, {cost[PINNED]:.2f} ms with the test of which directions the frame pins (median over recordings of "
+        f"the median of {REPEATS} repeats, one core, the machine shared with other work)."
     )
     write_table(table, args.out, "measurement", command("measurement.py", args), notes)
     plot(table, args.out / "measurement.png")
+    tracker = tracker_rows(args, tracks[:1] if args.smoke else (*tracks, *UNSEEN), world[1:] if args.smoke else ())
+    tracker_notes = (
+        "The robust tracker (`localizer=robust`, mount estimated) on whole laps at 10 fps: success = position error "
+        "< 5 cm and heading error < 2° at each wobble amplitude of pitch and roll, and the drop from no wobble to ±1.5°. "
+        "`trefoil` was added after the robust tracker was developed, but the measured mount prior was checked on it; "
+        "`teardrop` was added after both: the generalisation check."
+    )
+    write_table(tracker, args.out, "measurement_tracker", command("measurement.py", args), tracker_notes)
+
+
+def tracker_rows(args: argparse.Namespace, tracks: Sequence[str], world: tuple[str, ...]) -> pd.DataFrame:
+    """Success of the robust tracker per track and motion model at each wobble amplitude (10 fps laps)."""
+    runs = runs_dir(args, "measurement")
+    rows = []
+    for track in tracks:
+        for motion in MOTIONS:
+            row: dict = {"track": track, "unseen": track in UNSEEN, "motion": motion}
+            for w in TRACKER_AMPLITUDES:
+                overrides = [
+                    "dataset=synthetic",
+                    f"dataset.world.track={track}",
+                    "dataset.world.fps=10",
+                    f"dataset.world.wobble_deg={w}",
+                    *world,
+                    "localizer=robust",
+                    f"localizer.motion={motion}",
+                    *STRICT_OVERRIDES,
+                    *QUIET,
+                ]
+                summary, _ = run_cached(overrides, runs / "tracker" / f"{track}-{motion}-wobble{w:g}")
+                row[f"success wobble {w:g}"] = summary["success_rate"]
+                row[f"pitch err med deg, wobble {w:g}"] = summary.get("pitch_error_deg_median", np.nan)
+            row["drop 0 -> 1.5 (points)"] = 100 * (row["success wobble 0"] - row["success wobble 1.5"])
+            rows.append(row)
+            print(pd.DataFrame(rows[-1:]).to_string(header=False), flush=True)
+    return pd.DataFrame(rows)
 
 
 def plot(table: pd.DataFrame, path: Path) -> None:

@@ -9,7 +9,7 @@ world:
   name: ''
   seed: ${seed}  # from the top-level seed
   preset: tape  # tape (1:10 tape track) | duckietown (tiles, yellow centre line) | road (3.5 m lanes, 10 cm/px map)
-  track: null  # oval | kidney | rectangle | trefoil | tiles4x3 | tiles6x3 (null: the preset's)
+  track: null  # oval | kidney | rectangle | trefoil | teardrop | tiles4x3 | tiles6x3 (null: the preset's)
   lane_width: null  # metres between adjacent marking centres
   line_width: null
   dash_length: null

@@ -129,11 +129,23 @@ def _trefoil(m: int = 4000) -> np.ndarray:
     return np.column_stack([1.35 * r * np.cos(t), r * np.sin(t)])
 
 
+def _teardrop(m: int = 4000) -> np.ndarray:
+    """Dense points of a convex egg (limaçon r = 1.6 + 0.6 cos t, stretched in x): a wide bend, a tight one."""
+    a, b = 1.6, 0.6
+    # start at the bottom, where dy/dt = a cos t + b cos 2t = 0 and the tangent runs along +x
+    bottom = -np.arccos((-a + np.sqrt(a**2 + 8 * b**2)) / (4 * b))
+    t = bottom + np.linspace(0.0, 2 * np.pi, m, endpoint=False)
+    r = a + b * np.cos(t)
+    x, y = 1.4 * r * np.cos(t), r * np.sin(t)
+    return np.column_stack([x - x[0], y])
+
+
 LAYOUTS: dict[str, Callable[[], np.ndarray]] = {
     "oval": lambda: _stadium(straight=3.0, radius=1.1),
     "kidney": _kidney,
     "rectangle": lambda: _rounded_rectangle(width=5.0, height=3.2, radius=0.8),
     "trefoil": _trefoil,  # added after the robust tracker was developed: its check of generalisation
+    "teardrop": _teardrop,  # added after the measured mount prior was developed: that check's unseen track
     # loops of Duckietown road tiles: the centreline runs through the tile centres, each curve tile turns by a
     # quarter circle of half a tile's radius (a loop of a x b tiles spans (a - 1) x (b - 1) tiles)
     "tiles4x3": lambda: _rounded_rectangle(3 * DUCKIETOWN_TILE, 2 * DUCKIETOWN_TILE, DUCKIETOWN_TILE / 2),
