@@ -1,0 +1,55 @@
+"""The mount filter measures how far and how fast the camera's pitch and roll stray, from the frames' own readings."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lanebench.localizers.mount import MountFilter
+from lanebench.registration.field import FieldFit, ObservableMount
+
+FPS = 10.0
+NOISE = np.radians(0.05)  # std of one frame's reading of the mount
+
+
+def drive(truth_deg: np.ndarray, rng: np.random.Generator) -> MountFilter:
+    """Feeds a filter one fit per frame whose data read the true offsets with NOISE (both axes pinned)."""
+    f = MountFilter(sigma=np.radians(2.0), rate=np.radians(10.0))
+    every = ObservableMount.every(np.zeros((1, 2, 2)))
+    for truth in np.radians(truth_deg):
+        mean, var = f.prior(1.0 / FPS)
+        reading = truth + NOISE * rng.standard_normal(2)
+        post_var = 1.0 / (1.0 / var + 1.0 / NOISE**2)  # the fit: prior and reading in information form
+        post = post_var * (mean / var + reading / NOISE**2)
+        cov = np.zeros((5, 5))
+        cov[3:, 3:] = np.diag(post_var)
+        fit = FieldFit(np.r_[0.0, 0.0, 0.0, post], np.zeros((5, 5)), cov, 0.0, 1.0, 0.01, 100, 5)
+        f.update(mean, var, fit, every)
+    return f
+
+
+def test_a_still_camera_ends_with_a_tight_prior() -> None:
+    f = drive(np.zeros((300, 2)), np.random.default_rng(0))
+    assert np.all(np.degrees(f.spread) < 0.2)  # from the first guess of 2 degrees
+    assert np.all(np.degrees(f.walk) < 2.0)  # from 10 degrees per second
+
+
+def test_the_measured_spread_follows_a_wobble_and_ignores_a_few_biased_frames() -> None:
+    rng = np.random.default_rng(1)
+    true_std, phi = np.array([1.0, 0.5]), 0.9  # degrees; a smooth Gaussian sway (AR(1) at 10 fps)
+    wobble = np.zeros((600, 2))
+    for i in range(1, len(wobble)):
+        wobble[i] = phi * wobble[i - 1] + np.sqrt(1 - phi**2) * true_std * rng.standard_normal(2)
+    window = np.sqrt(np.mean(wobble[-int(10 * FPS) :] ** 2, axis=0))  # what the last 10 s actually strayed
+    wobble[::10] += 4.0  # one frame in ten reads 4 degrees off (a bend's slide)
+    f = drive(wobble, rng)
+    spread = np.degrees(f.spread)
+    assert np.all(spread > 0.8 * window) and np.all(spread < 1.45 * window)  # errs wide, by design
+    assert np.all(spread < np.sqrt(np.mean(wobble[-int(10 * FPS) :] ** 2, axis=0)))  # the biased frames barely count
+
+
+def test_frames_that_pin_nothing_leave_the_first_guess() -> None:
+    f = MountFilter(sigma=np.radians(2.0), rate=np.radians(10.0))
+    for _ in range(50):
+        mean, var = f.prior(1.0 / FPS)
+        f.update(mean, var, None, None)
+    assert np.allclose(f.spread, np.radians(2.0)) and np.allclose(f.walk, np.radians(10.0))
