@@ -4,12 +4,12 @@ No localizer can be more accurate than the lane cloud it registers. For camera w
 0, 0.5, 1, 1.5 and 2° (pitch and roll) on every built-in track, each frame is registered once from
 its true pose: the paper's ICP (K = 1, camera.yaml's mount), the robust tracker's likelihood-field
 registration with camera.yaml's mount, and the same with the per-frame pitch / roll estimated
-jointly: in the directions the frame pins apart from the pose (the robust tracker's rule; the others
-stay at camera.yaml's, with no earlier frame to carry them; the rule of `extractor.mount=estimated` for
-the paper's localizer), and in every direction (the robust tracker frees every direction, under a prior
-carried from frame to frame). Recordings are whole laps at 3 fps (about 100 frames spread around each lap).
-Then the robust tracker itself on whole laps at 10 fps with the wobble at 0, 0.7 and 1.5°, with odometry
-and with constant velocity: does its success hold when the camera wobbles?
+jointly: in the directions the frame pins apart from the pose (the others stay at camera.yaml's; the
+rule of `extractor.mount=estimated` for the paper's localizer), in every direction, and in every
+direction under the mount prior the robust tracker carries from frame to frame (the last estimate,
+with the spread and rate measured so far). Recordings are whole laps at 3 fps (about 100 frames
+spread around each lap). Then the robust tracker itself on whole laps at 10 fps with the wobble at 0,
+0.7 and 1.5°, with odometry and with constant velocity: does its success hold when the camera wobbles?
 Writes results/measurement.md, measurement_tracker.md and measurement.png.
 
     python experiments/measurement.py            # about 10 minutes on 2 cores
@@ -36,7 +36,7 @@ from lanebench.config import compose
 from lanebench.features.onboard import OnboardExtractor
 from lanebench.metrics import SuccessCriteria, frame_errors
 from lanebench.pipeline import Pipeline, build_pipeline
-from lanebench.registration.field import weak_pose_information
+from lanebench.registration.field import Prior, weak_pose_information
 
 AMPLITUDES = (0.0, 0.5, 1.0, 1.5, 2.0)
 TRACKER_AMPLITUDES = (0.0, 0.7, 1.5)
@@ -50,6 +50,7 @@ UNSEEN = (
 )  # trefoil: after the robust tracker (but seen while the mount prior was built); teardrop: after both
 PINNED = "field, mount estimated (directions the frame pins)"  # MountEstimator's rule (the paper's extractor.mount=estimated)
 EVERY = "field, mount estimated (every direction)"
+FILTERED = "field, mount estimated (every direction, filtered over frames)"  # the robust tracker's mount prior
 
 
 def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
@@ -67,7 +68,9 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
         "field, mount fixed": (pipe.robust(mount="fixed"), "none"),
         PINNED: (estimating, "pinned"),
         EVERY: (estimating, "all"),
+        FILTERED: (pipe.robust(mount="estimated"), "filtered"),
     }
+    last_t: float | None = None
     lw = float(pipe.lane_width)
     weak = weak_pose_information(lw)
     poses: dict[str, list[np.ndarray]] = {"paper ICP (K=1), mount fixed": [], **{k: [] for k in methods}}
@@ -81,16 +84,29 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
         t0 = time.perf_counter()
         poses["paper ICP (K=1), mount fixed"].append(paper.step(i, source, gt).pose)
         times["paper ICP (K=1), mount fixed"].append(time.perf_counter() - t0)
+        t = float(rec.timestamps[i])
+        dt, last_t = (0.0 if last_t is None else t - last_t), t
         for name, (loc, directions) in methods.items():
             pts, cls, _ = loc.measurement(feats, gt)
             prior = loc.registration_prior(gt)
+            if directions == "filtered":  # the mount prior the tracker carries: last frames' estimate, measured spread
+                mount_mean, mount_var = loc.mount_filter.prior(dt)
+                prior = Prior.of(np.r_[gt, mount_mean], weak, mount_var)
             elapsed = []
             for _ in range(REPEATS):  # one core shared with other work: the median of a few repeats
                 t0 = time.perf_counter()
-                seen = loc.field.observable_mount(pts, cls, prior.mean, weak) if directions == "pinned" else None
+                seen = None
+                if directions == "pinned":
+                    seen = loc.field.observable_mount(pts, cls, prior.mean, weak)
+                elif directions == "filtered":
+                    seen = loc.observable_mount(pts, cls, prior.mean)
                 free = directions == "all" or (seen is not None and seen.any)
                 fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=free, observable=seen)
+                if directions == "filtered":  # the tracker's test of what this frame pins, for the measured spread
+                    pinned = loc.field.observable_mount(pts, cls, fit.state, weak)
                 elapsed.append(time.perf_counter() - t0)
+            if directions == "filtered":
+                loc.mount_filter.update(prior.mean[3:], 1.0 / np.diag(prior.information)[3:], fit, seen, pinned)
             times[name].append(float(np.median(elapsed)))
             poses[name].append(fit.pose)
             pitch_err[name].append(abs(np.degrees(fit.mount[0]) - truth_mount.pitch_offset_deg[i]))
@@ -108,7 +124,7 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
                 "lateral med mm": 1e3 * float(e.lateral_error_m.abs().median()),
                 "longitudinal med mm": 1e3 * float(e.longitudinal_error_m.abs().median()),
                 "heading med deg": float(e.heading_error_deg.abs().median()),
-                "pitch err med deg": float(np.median(pitch_err[name])) if name in (PINNED, EVERY) else np.nan,
+                "pitch err med deg": float(np.median(pitch_err[name])) if name in pitch_err else np.nan,
                 "ms per registration": 1e3 * float(np.median(times[name])),
             }
         )
@@ -130,18 +146,20 @@ def main(argv: Sequence[str] | None = None) -> None:
     for track in tracks:
         for w in amplitudes:
             rows += floor(track, w, world)
-            print(pd.DataFrame(rows[-4:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
+            print(pd.DataFrame(rows[-5:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
     table = pd.DataFrame(rows)
     fixed = table[table.method == "field, mount fixed"].set_index(["track", "wobble deg"])["ms per registration"]
     cost = {
         m: float((table[table.method == m].set_index(["track", "wobble deg"])["ms per registration"] - fixed).median())
-        for m in (PINNED, EVERY)
+        for m in (PINNED, FILTERED)
     }
     notes = (
         "One registration from the true pose on every frame; success = position error < 5 cm and heading error < 2°. "
-        f"Estimating pitch and roll costs {cost[EVERY]:.2f} ms per frame over the fixed-mount registration in every "
-        f"direction, {cost[PINNED]:.2f} ms with the test of which directions the frame pins (median over recordings of "
-        f"the median of {REPEATS} repeats, one core, the machine shared with other work)."
+        "`filtered over frames`: the mount's prior is the robust tracker's, carried from frame to frame with its "
+        "measured spread and rate (the pose prior stays weak). Estimating pitch and roll costs "
+        f"{cost[FILTERED]:.2f} ms per frame over the fixed-mount registration the robust tracker's way, "
+        f"{cost[PINNED]:.2f} ms the paper estimator's way (directions the frame pins); median over recordings of "
+        f"the median of {REPEATS} repeats, one core, the machine shared with other work."
     )
     write_table(table, args.out, "measurement", command("measurement.py", args), notes)
     plot(table, args.out / "measurement.png")
@@ -185,7 +203,7 @@ def tracker_rows(args: argparse.Namespace, tracks: Sequence[str], world: tuple[s
 
 def plot(table: pd.DataFrame, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    for method, style in zip(table.method.unique(), ("-o", "--s", "-^", ":v"), strict=False):
+    for method, style in zip(table.method.unique(), ("-o", "--s", "-^", ":v", "-.D"), strict=False):
         sub = table[table.method == method].groupby("wobble deg")
         axes[0].plot(sub["success"].min(), style, label=method)
         axes[1].plot(sub["heading med deg"].max(), style, label=method)
