@@ -33,7 +33,8 @@ alpha_fast: 0.1               # AMCL recovery_alpha_fast
 mode_share: 0.9               # a pose is claimed (not `searching`) once one mode holds this weight share
 refine: true                  # report the field registration from the mode (PF + local refinement) | false: mode mean
 mount: estimated              # estimated (pitch / roll per frame from the refinement) | fixed (camera.yaml)
-mount_sigma_deg: 2.0          # std of the camera's pitch / roll about camera.yaml
+mount_sigma_deg: 2.0          # first guess of the std of the pitch / roll about camera.yaml (then measured)
+mount_rate_deg_s: 10.0        # first guess of how fast pitch / roll change (then measured)
 class_aware: true             # solid matches solid, dashed matches dashed
 skip_unknown: true            # skip points the mode places in map regions without information
 min_source_points: 30

@@ -48,8 +48,17 @@ from lanebench.geometry import relative, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
 from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, composition_jacobians, step_covariance
+from lanebench.localizers.mount import MountFilter
 from lanebench.localizers.robust import RobustSettings, marking_points, weakest_std
-from lanebench.registration.field import FieldFit, FieldRegistration, Prior, map_settings, point_cell, weak_pose_information
+from lanebench.registration.field import (
+    FieldFit,
+    FieldRegistration,
+    ObservableMount,
+    Prior,
+    map_settings,
+    point_cell,
+    weak_pose_information,
+)
 
 COLUMNS = (
     *FIT_COLUMNS,
@@ -91,6 +100,7 @@ class PFSettings:
     refine: bool = True  # report the field registration from the mode (false: the particles' mode mean)
     mount: str = "estimated"  # estimated (pitch and roll per frame from the refinement) | fixed (camera.yaml)
     mount_sigma_deg: float = RobustSettings.mount_sigma_deg
+    mount_rate_deg_s: float = RobustSettings.mount_rate_deg_s
     class_aware: bool = True
     skip_unknown: bool = True
     min_source_points: int = RobustSettings.min_source_points
@@ -102,7 +112,7 @@ class PFSettings:
         require(self.mount in ("estimated", "fixed"), "localizer.mount", f"must be 'estimated' or 'fixed', got {self.mount!r}")
         ok = 1 <= self.min_particles <= self.max_particles
         require(ok, "localizer.min_particles", "need 1 <= min_particles <= max_particles")
-        for key in ("init_sigma_xy", "init_sigma_yaw_deg", "kld_error", "mount_sigma_deg"):
+        for key in ("init_sigma_xy", "init_sigma_yaw_deg", "kld_error", "mount_sigma_deg", "mount_rate_deg_s"):
             v = getattr(self, key)
             require(np.isfinite(v) and v > 0, f"localizer.{key}", f"must be a finite number > 0, got {v}")
         for key in ("kld_quantile", "resample_ess", "z_rand", "alpha_slow", "alpha_fast", "mode_share", "min_fit_fraction"):
@@ -206,6 +216,7 @@ class ParticleFilter:
         # particles are weighted with one point per square, each an independent measurement (a quarter of the lookups)
         self.cell = self.fine_cell * float(np.sqrt(model.correlation))
         self.field = FieldRegistration(self.lanemap, self.mount_model, model, estimate_mount=s.mount == "estimated")
+        self.mount_filter = MountFilter(np.radians(s.mount_sigma_deg), np.radians(s.mount_rate_deg_s))
         self.sigma, self.gate = model.sigma, model.gate
         self.view_range = float(self.extractor.bev.spec.x_max)
         self.yaw_tolerance = (self.lane_width / 2) / self.view_range  # turns the far view by half a lane
@@ -258,6 +269,7 @@ class ParticleFilter:
         """Reset to a first pose (particles around it) or, with None, to the uniform global start."""
         self._rng = np.random.default_rng(self.seed_value)
         self.motion.reset()
+        self.mount_filter.reset()
         self._first = True
         self._lost_run = 0  # consecutive frames whose mode lost its markings
         self._last_t: float | None = None
@@ -415,6 +427,7 @@ class ParticleFilter:
     def update(self, frame: FrameInput) -> Estimate:
         t0 = time.perf_counter()
         s = self.settings
+        dt = 0.0 if self._last_t is None else frame.timestamp - self._last_t
         if not self._first:
             self._predict(frame)
         self._first = False
@@ -433,7 +446,7 @@ class ParticleFilter:
         if len(pts) < s.min_source_points:
             return self._keep(frame, predicted, "lost", t0, skipped)
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))
-        fit = self._refine(pts, cls, prior_mode, lever) if prior_mode is not None else None
+        fit = self._refine(pts, cls, prior_mode, lever, dt) if prior_mode is not None else None
         mount = fit.mount if fit is not None else np.zeros(2)
         if fit is not None and prior_mode is not None:
             self._propose(prior_mode, fit.pose)
@@ -511,19 +524,20 @@ class ParticleFilter:
         view = ViewData(moved, particles=cloud)
         return Estimate(frame.index, pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
-    def _refine(self, pts: np.ndarray, cls: np.ndarray, prior_mode: Mode, lever: float) -> FieldFit:
+    def _refine(self, pts: np.ndarray, cls: np.ndarray, prior_mode: Mode, lever: float, dt: float) -> FieldFit:
         """Field registration from the dominant mode's predicted particles (their mean and covariance as
-        the prior), with the camera's pitch and roll free in the directions the frame pins apart from the pose."""
-        s = self.settings
+        the prior), with the camera's pitch and roll free under the mount filter's prior (the robust tracker's)."""
         res = self.lanemap.info.resolution
         floor = np.diag([res**2, res**2, (res / lever) ** 2])  # the map cannot resolve finer
-        prior = Prior.of(
-            np.r_[prior_mode.mean, 0.0, 0.0], np.linalg.inv(prior_mode.covariance + floor), np.radians(s.mount_sigma_deg) ** 2
-        )
-        weak = weak_pose_information(self.lane_width)
-        seen = self.field.observable_mount(pts, cls, prior.mean, weak) if self.field.estimate_mount else None
-        free = seen is not None and seen.any
-        return self.field.fit(pts, cls, prior.mean, prior, free_mount=free, observable=seen if free else None)
+        mean_m, var_m = self.mount_filter.prior(dt)
+        prior = Prior.of(np.r_[prior_mode.mean, mean_m], np.linalg.inv(prior_mode.covariance + floor), var_m)
+        if not self.field.estimate_mount:
+            return self.field.fit(pts, cls, prior.mean, prior, free_mount=False)
+        seen = ObservableMount.every(self.field.mount.jacobian(pts, mean_m)[1])
+        fit = self.field.fit(pts, cls, prior.mean, prior, free_mount=True, observable=seen)
+        pinned = self.field.observable_mount(pts, cls, fit.state, weak_pose_information(self.lane_width))
+        self.mount_filter.update(mean_m, var_m, fit, seen, pinned)
+        return fit
 
     def _propose(self, prior_mode: Mode, target: np.ndarray) -> None:
         """Improved proposal (Grisetti et al. 2007): the mode's predicted particles move rigidly so that their
