@@ -96,3 +96,32 @@ def test_source_points_placed_by_result_pose() -> None:
     placed = transform_points(res.pose, source)
     d, _ = KdTree(target).query(placed)
     assert np.sqrt(np.mean(d**2)) == pytest.approx(res.nn_rmse, abs=0.003)
+
+
+def test_map_window_answers_like_a_table_of_the_crop() -> None:
+    """A crop's window of the map-wide table gives the crop's own table's nearest point near the crop, and
+    ICP from it the same results as with the crop's own table."""
+    cloud = lane_map()
+    crop = cloud[(cloud[:, 0] > 0.6) & (cloud[:, 0] < 2.8)]  # the source (x 1.0 .. 2.4) lies well inside, as in a ROI
+    own = GridLookup(crop, cell=0.005, margin=0.1)
+    window = GridLookup(cloud, cell=0.005, margin=0.1).window(crop)
+    assert window is not own and window._table.base is not None  # a view into the map's table, not a new one
+    rng = np.random.default_rng(1)
+    q = rng.uniform(crop.min(0) + np.array([0.3, -0.2]), crop.max(0) + np.array([-0.3, 0.2]), (5000, 2))  # > 0.3 m from the rest
+    p = ((q - own.origin) / own.scale).astype(np.float32)
+    p = p[:, 0] + 1j * p[:, 1]
+    np.testing.assert_array_equal(window.nearest_local(p), own.nearest_local(p))
+    np.testing.assert_array_equal(window.query(q)[0], own.query(q)[0])
+    true = np.array([1.5, 0.05, 0.05])
+    _, source = problem(true, 4)
+    starts = true + np.array([[0.03, -0.02, 0.03], [-0.04, 0.03, -0.05]])
+    results = []
+    for use_map in (False, True):
+        icp = CustomIcp(IcpSettings(max_iterations=50, max_correspondence_distance=0.05))
+        if use_map:
+            icp.set_map(cloud)
+        icp.set_target(crop)
+        results.append(icp.register(source, starts))
+    for a, b in zip(*results, strict=True):
+        np.testing.assert_array_equal(a.pose, b.pose)
+        assert a.iterations == b.iterations

@@ -121,6 +121,7 @@ class PaperLocalizer:
             self.offsets = initial_offsets(s.n_initial, s.spread_xy, np.radians(s.spread_yaw_deg), s.pattern, s.seed)
         self.offsets = np.asarray(self.offsets, dtype=np.float64).reshape(-1, 3)
         self._grid = PointGrid(self.map_cloud, max(s.roi_length, s.roi_width))  # the crop looks at a few cells only
+        self.backend.set_map(self.map_cloud)  # every ROI is a crop of the map: its nearest table is built once
         self.start(np.zeros(3))
 
     def start(self, pose: np.ndarray) -> None:

@@ -53,6 +53,10 @@ class Registration(Protocol):
 
     name: str
 
+    def set_map(self, cloud: np.ndarray) -> None:
+        """Declare the Mx2 world cloud every following target is a subset of (its scoring index is built once)."""
+        ...
+
     def set_target(self, target: np.ndarray) -> None:
         """Use Mx2 world points as the target of the following registrations."""
         ...

@@ -58,6 +58,9 @@ class CustomIcp:
             raise ValueError(f"need 0 < trim_ratio <= 1 and robust_scale > 0, got {self.trim_ratio}, {self.robust_scale}")
         self._cache = TargetCache(self.nearest, self.cell, 2.0 * self.settings.max_correspondence_distance)
 
+    def set_map(self, cloud: np.ndarray) -> None:
+        self._cache.set_map(cloud)
+
     def set_target(self, target: np.ndarray) -> None:
         self._cache.update(target)
 

@@ -92,6 +92,9 @@ class LibraryBackend:
     def index(self) -> NearestIndex:
         return self._cache.index
 
+    def set_map(self, cloud: np.ndarray) -> None:
+        self._cache.set_map(cloud)
+
     def set_target(self, target: np.ndarray) -> None:
         if self._cache.update(target):
             tgt = np.asarray(target, dtype=np.float64).reshape(-1, 2)

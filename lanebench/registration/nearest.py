@@ -12,6 +12,7 @@ under a micrometre there, and for the lookup the local frame is the raster's own
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -71,6 +72,7 @@ class GridLookup:
 
     Exact to within half a cell; use the map resolution as the cell for map clouds. The local
     frame is the raster's pixel frame: local (i, j) is the centre of column i, row j.
+    A lookup of the whole map answers for any part of it through `window`, without a new table.
     """
 
     points: np.ndarray
@@ -82,21 +84,16 @@ class GridLookup:
     _labels: np.ndarray = field(init=False, repr=False)  # (H, W) int32 distance-transform label of each cell
     _point_of_label: np.ndarray = field(init=False, repr=False)
     _table: np.ndarray = field(init=False, repr=False)  # (H, W, 2) float32 local coordinates of the nearest point
+    _offset: np.complex64 = field(init=False, repr=False)  # local frame of the table minus this lookup's (windows)
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float64)
         self.points = pts
-        # Put the lowest point at a cell centre: map clouds sit on a grid of pixel centres, so with
-        # cell = map resolution every point owns one cell and lookups carry no along-line bias.
-        pad = np.ceil(self.margin / self.cell) * self.cell + 0.5 * self.cell
-        xs, ys = pts[:, 0], pts[:, 1]  # (1-D reductions: much faster than reducing axis 0 of an Mx2 array)
-        lo = np.array([xs.min(), ys.min()]) - pad
-        hi = np.array([xs.max(), ys.max()]) + pad
+        lo, w, h = self._raster(pts)
         self._corner = lo
         self.origin = lo + 0.5 * self.cell
         self.scale = float(self.cell)
-        w = int(np.ceil((hi[0] - lo[0]) / self.cell)) + 1
-        h = int(np.ceil((hi[1] - lo[1]) / self.cell)) + 1
+        self._offset = np.complex64(0)
         col = ((pts[:, 0] - lo[0]) / self.cell).astype(np.int64)
         row = ((pts[:, 1] - lo[1]) / self.cell).astype(np.int64)
         cells, first = np.unique(row * w + col, return_index=True)  # sorted = OpenCV's row-major label order
@@ -111,21 +108,61 @@ class GridLookup:
         label_xy[1:].view(np.float32).reshape(-1, 2)[:] = local[first]
         self._table = label_xy.take(labels).view(np.float32).reshape(h, w, 2)
 
+    def _raster(self, pts: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """(lower corner, columns, rows) of the raster around `pts`, `margin` wide on every side.
+
+        The lowest point sits at a cell centre: map clouds sit on a grid of pixel centres, so with
+        cell = map resolution every point owns one cell and lookups carry no along-line bias.
+        """
+        pad = np.ceil(self.margin / self.cell) * self.cell + 0.5 * self.cell
+        xs, ys = pts[:, 0], pts[:, 1]  # (1-D reductions: much faster than reducing axis 0 of an Mx2 array)
+        lo = np.array([xs.min(), ys.min()]) - pad
+        hi = np.array([xs.max(), ys.max()]) + pad
+        return lo, int(np.ceil((hi[0] - lo[0]) / self.cell)) + 1, int(np.ceil((hi[1] - lo[1]) / self.cell)) + 1
+
+    def window(self, target: np.ndarray) -> GridLookup:
+        """The lookup of `target`, a subset of these points (a map ROI), read from this table instead of built.
+
+        It has the raster, local frame and border of `GridLookup(target)`, so queries near the target get the
+        same nearest point; its cells name the nearest of *all* these points, which differs only for a query
+        whose nearest point is not in `target` (farther from the target than from the rest). A target off this
+        raster's grid, or reaching beyond it, gets its own table.
+        """
+        tgt = np.asarray(target, dtype=np.float64).reshape(-1, 2)
+        lo, w, h = self._raster(tgt)
+        shift = (lo - self._corner) / self.cell
+        c0, r0 = (int(v) for v in np.rint(shift))
+        rows, cols = self._labels.shape
+        aligned = np.abs(shift - (c0, r0)).max() < 1e-6
+        if not (aligned and c0 >= 0 and r0 >= 0 and c0 + w <= cols and r0 + h <= rows):
+            return GridLookup(tgt, cell=self.cell, margin=self.margin)
+        view = copy.copy(self)
+        view._corner = lo
+        view.origin = lo + 0.5 * self.cell
+        view._labels = self._labels[r0 : r0 + h, c0 : c0 + w]
+        view._table = self._table[r0 : r0 + h, c0 : c0 + w]
+        view._offset = self._offset + np.complex64(c0 + 1j * r0)
+        return view
+
     def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         h, w = self._labels.shape
         col = np.clip(((pts[..., 0] - self._corner[0]) / self.cell).astype(np.int64), 0, w - 1)
         row = np.clip(((pts[..., 1] - self._corner[1]) / self.cell).astype(np.int64), 0, h - 1)
-        idx = self._point_of_label.take(self._labels.take(row * w + col))
+        idx = self._point_of_label.take(self._labels[row, col])
         diff = self.points[idx] - pts
         return np.sqrt(np.einsum("...i,...i->...", diff, diff)), idx
 
     def nearest_local(self, p: np.ndarray) -> np.ndarray:
         h, w = self._labels.shape
         if max(h, w) < _REMAP_LIMIT:
-            return self._remap(np.ascontiguousarray(p, dtype=np.complex64))
-        col = np.clip(np.rint(p.real), 0, w - 1).astype(np.int64)
-        row = np.clip(np.rint(p.imag), 0, h - 1).astype(np.int64)
-        return self._table.view(np.complex64).reshape(h, w).take(row * w + col)
+            q = self._remap(np.ascontiguousarray(p, dtype=np.complex64))
+        else:
+            col = np.clip(np.rint(p.real), 0, w - 1).astype(np.int64)
+            row = np.clip(np.rint(p.imag), 0, h - 1).astype(np.int64)
+            q = self._table[row, col].view(np.complex64)[..., 0]
+        if self._offset:
+            q -= self._offset  # exact: map points sit on whole cells of both frames
+        return q
 
     def _remap(self, p: np.ndarray) -> np.ndarray:
         """Table lookup of complex64 points by cv2.remap, in chunks small enough for its 16-bit query maps."""
@@ -184,21 +221,36 @@ def build_index(kind: str, points: np.ndarray, *, cell: float, margin: float) ->
 
 @dataclass
 class TargetCache:
-    """The nearest index of the last target, rebuilt only when a different cloud arrives."""
+    """The nearest index of the last target, rebuilt only when a different cloud arrives.
+
+    After `set_map`, targets are parts of that map cloud (ROI crops) and a lookup index is a window of the
+    map's one table (`GridLookup.window`) instead of a table of its own.
+    """
 
     nearest: str
     cell: float
     margin: float
     _target: np.ndarray | None = field(default=None, init=False, repr=False)
     _index: NearestIndex | None = field(default=None, init=False, repr=False)
+    _map: GridLookup | None = field(default=None, init=False, repr=False)
+
+    def set_map(self, cloud: np.ndarray) -> None:
+        """Index the whole map cloud (Mx2) once; the targets that follow are subsets of it."""
+        if self.nearest == "lookup":
+            with opencv_single_thread():
+                self._map = GridLookup(np.asarray(cloud, dtype=np.float64).reshape(-1, 2), cell=self.cell, margin=self.margin)
+        self._target = self._index = None
 
     def update(self, target: np.ndarray) -> bool:
         """Index `target` (Mx2) unless it equals the cached cloud; True if the index was rebuilt."""
         tgt = np.asarray(target, dtype=np.float64).reshape(-1, 2)
         if self._target is not None and self._target.shape == tgt.shape and np.array_equal(self._target, tgt):
             return False
-        with opencv_single_thread():
-            self._index = build_index(self.nearest, tgt, cell=self.cell, margin=self.margin)
+        if self._map is not None and len(tgt):
+            self._index = self._map.window(tgt)
+        else:
+            with opencv_single_thread():
+                self._index = build_index(self.nearest, tgt, cell=self.cell, margin=self.margin)
         self._target = tgt.copy()
         return True
 
