@@ -1,35 +1,43 @@
-"""Per-frame time of the whole paper localizer on the default recording, per backend and K,
-split into BEV warp, lane extraction and registration (ROI crop + set_target + K ICP runs),
-and of the robust tracker and the particle filter beside it (their extraction keeps every marking
-blob; their registration is the whole `update`: motion, classes, likelihood field, pitch / roll, health;
-the filter's also its particles).
+"""Per-frame time of the whole paper localizer, per backend and K, split into BEV warp, lane extraction and
+registration (ROI crop + set_target + K ICP runs), and of the robust tracker and the particle filter beside it
+(their extraction keeps every marking blob; their registration is the whole `update`: motion, classes, likelihood
+field, pitch / roll, health; the filter's also its particles); then the end-to-end frame rate of whole runs.
 
-    python benchmarks/localizer.py --out results/localizer_timing.md      # 120 frames per cell
-    python benchmarks/localizer.py --frames 20                            # quick look
+    python benchmarks/localizer.py --frames 40 --repeats 3 --out results/localizer_timing.md
+    python benchmarks/localizer.py --frames 20 --backends custom --ks 9 --repeats 1    # quick look
 
-Frames are decoded before timing (image I/O is not part of the pipeline); one process,
-whatever threads each library uses by default. Prints a Markdown table.
+Two recordings: the default one (dataset=synthetic, the oval) and a `dataset=folder` one (`--folder`: a recording
+folder, or the name of a built-in track, which is written to the cache and read back from there as a folder).
+The per-stage table decodes the frames before timing (image I/O is not part of the pipeline); one process,
+whatever threads each library uses by default; the median over frames, then the median over `--repeats` runs.
+Libraries run on the default recording only. The end-to-end rows are `app.run` with `logging.rerun=false` on
+`--e2e-frames` frames of each recording: decoding included (on the reader thread), fps as every run reports it
+(frames / wall seconds of the frame loop).
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from lanebench.app import _odometry_step
+from lanebench.app import _odometry_step, run
 from lanebench.config import compose
+from lanebench.datasets import synthetic_config
 from lanebench.localizers import FrameInput
-from lanebench.pipeline import build_pipeline
+from lanebench.pipeline import Pipeline, build_pipeline
+from lanebench.world.generate import cached_recording
 
 BACKENDS = ("custom", "open3d", "kiss_icp", "small_gicp")
 KS = (1, 5, 9, 25)
+QUIET = ["logging.rerun=false", "logging.progress=false"]
 
 
-def time_cell(pipe, images: list[np.ndarray], backend: str | None, k: int) -> dict[str, float]:
+def time_cell(pipe: Pipeline, images: list[np.ndarray], backend: str | None, k: int) -> dict[str, float]:
     """Median milliseconds per frame of each stage, tracking from the true first pose (backend None: the
     pipeline's own localizer, robust tracker or particle filter)."""
     localizer = pipe.localizer(backend, n_initial=k) if backend is not None else pipe.make_localizer()
@@ -47,49 +55,91 @@ def time_cell(pipe, images: list[np.ndarray], backend: str | None, k: int) -> di
         bev.append(t1 - t0)
         extract.append(max(t2 - t1 - (t1 - t0), 0.0))
         register.append(t3 - t2)
-    ms = {name: 1e3 * float(np.median(v)) for name, v in (("bev", bev), ("extract", extract), ("register", register))}
-    total = ms["bev"] + ms["extract"] + ms["register"]
+    return {name: 1e3 * float(np.median(v)) for name, v in (("bev", bev), ("extract", extract), ("register", register))}
+
+
+def repeated_cell(pipe: Pipeline, images: list[np.ndarray], backend: str | None, k: int, repeats: int) -> dict[str, float]:
+    """Median over `repeats` runs of each stage's median, their sum and the fps it gives."""
+    runs = [time_cell(pipe, images, backend, k) for _ in range(repeats)]
+    ms = {name: float(np.median([r[name] for r in runs])) for name in runs[0]}
+    total = sum(ms.values())
     return {**ms, "total": total, "fps": 1e3 / total}
 
 
-def table_row(localizer: str, backend: str, k: int, cell: dict[str, float]) -> dict[str, object]:
-    """One row of the table: which localizer and backend, K, ms per stage, fps."""
+def table_row(recording: str, localizer: str, backend: str, k: int, cell: dict[str, float]) -> dict[str, object]:
+    """One row of the table: which recording, localizer and backend, K, ms per stage, fps."""
     stages = {f"{n} ms": v for n, v in cell.items() if n != "fps"}
-    return {"localizer": localizer, "backend": backend, "K": k, **stages, "fps": cell["fps"]}
+    return {"recording": recording, "localizer": localizer, "backend": backend, "K": k, **stages, "fps": cell["fps"]}
+
+
+def folder_path(folder: str, frames: int) -> Path:
+    """The `--folder` recording: an existing folder, or the built-in track of that name written to the cache."""
+    if Path(folder).is_dir():
+        return Path(folder)
+    cfg = compose([*QUIET, f"dataset.world.track={folder}"])
+    return cached_recording(synthetic_config(cfg.dataset.world), Path(str(cfg.dataset.cache_dir)).expanduser(), frames=frames)
+
+
+def end_to_end(dataset: list[str], localizer: str, frames: int) -> float:
+    """fps of one whole run (`app.run`, no Rerun recording) over the first `frames` frames."""
+    cfg = compose([*QUIET, *dataset, f"localizer={localizer}", f"dataset.max_frames={frames}"])
+    with tempfile.TemporaryDirectory() as out:
+        return float(run(cfg, Path(out)).summary["fps"])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
     parser.add_argument("--ks", nargs="+", type=int, default=list(KS))
-    parser.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
+    parser.add_argument("--folder", default="kidney", help="dataset=folder recording: a folder, or a built-in track name")
+    parser.add_argument("--e2e-frames", type=int, default=300)
+    parser.add_argument("--out", type=Path, default=None, help="also write the tables to this Markdown file")
     args = parser.parse_args()
 
-    pipe = build_pipeline(compose(["logging.rerun=false", "logging.progress=false"]))
-    images = [pipe.recording.image(i) for i in range(min(args.frames, len(pipe.recording)))]
-    rows = []
-    for backend in args.backends:
-        for k in args.ks:
-            cell = time_cell(pipe, images, backend, k)
-            rows.append(table_row("paper", backend, k, cell))
-            print(f"{backend:10s} K={k:<3d} {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
-    for name in ("robust", "pf"):
-        pipe_m = build_pipeline(compose([f"localizer={name}", "logging.rerun=false", "logging.progress=false"]))
-        cell = time_cell(pipe_m, images, None, 1)
-        rows.append(table_row(name, "likelihood field", 1, cell))
-        print(f"{name:10s} {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
+    folder = folder_path(args.folder, max(args.frames, args.e2e_frames))
+    datasets = {"default": [], f"folder ({args.folder})": ["dataset=folder", f"dataset.path={folder}"]}
+    rows, e2e = [], []
+    for name, dataset in datasets.items():
+        pipe = build_pipeline(compose([*QUIET, *dataset]))
+        images = [pipe.recording.image(i) for i in range(min(args.frames, len(pipe.recording)))]
+        for backend in args.backends if name == "default" else ["custom"]:
+            for k in args.ks if name == "default" else [9]:
+                cell = repeated_cell(pipe, images, backend, k, args.repeats)
+                rows.append(table_row(name, "paper", backend, k, cell))
+                print(f"{name:16s} {backend:10s} K={k:<3d} {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
+        for method in ("robust", "pf"):
+            pipe_m = build_pipeline(compose([*QUIET, *dataset, f"localizer={method}"]))
+            cell = repeated_cell(pipe_m, images, None, 1, args.repeats)
+            rows.append(table_row(name, method, "likelihood field", 1, cell))
+            print(f"{name:16s} {method:10s} {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
+        for method in ("paper", "robust"):
+            fps = float(np.median([end_to_end(dataset, method, args.e2e_frames) for _ in range(args.repeats)]))
+            e2e.append({"recording": name, "localizer": method, "frames": args.e2e_frames, "wall fps": fps})
+            print(f"{name:16s} {method:10s} end to end {fps:6.1f} fps", flush=True)
     table = pd.DataFrame(rows).to_markdown(index=False, floatfmt=".1f")
-    header = (
-        f"Regenerate: `python benchmarks/localizer.py --frames {args.frames}"
-        + ("" if args.backends == list(BACKENDS) else f" --backends {' '.join(args.backends)}")
-        + ("" if args.ks == list(KS) else f" --ks {' '.join(map(str, args.ks))}")
-        + (f" --out {args.out}`" if args.out else "`")
-        + f"\n\nDefault recording (oval, 640x480), first {len(images)} frames, median ms per frame per stage.\n\n"
+    e2e_table = pd.DataFrame(e2e).to_markdown(index=False, floatfmt=".1f")
+    options = [
+        f"--frames {args.frames}",
+        f"--repeats {args.repeats}",
+        *([] if args.backends == list(BACKENDS) else [f"--backends {' '.join(args.backends)}"]),
+        *([] if args.ks == list(KS) else [f"--ks {' '.join(map(str, args.ks))}"]),
+        *([] if args.folder == "kidney" else [f"--folder {args.folder}"]),
+        *([] if args.e2e_frames == 300 else [f"--e2e-frames {args.e2e_frames}"]),
+        *([f"--out {args.out}"] if args.out else []),
+    ]
+    text = (
+        f"Regenerate: `python benchmarks/localizer.py {' '.join(options)}`\n\n"
+        f"Per stage: first {len(images)} frames of each recording (default: the oval, 640x480; folder: the {args.folder} "
+        f"recording read as `dataset=folder`), median ms per frame, median of {args.repeats} runs.\n\n"
+        f"{table}\n\nEnd to end: `python -m lanebench logging.rerun=false dataset.max_frames={args.e2e_frames}` (decoding "
+        f"on the reader thread included; fps = frames / wall seconds of the frame loop), median of {args.repeats} runs.\n\n"
+        f"{e2e_table}\n"
     )
-    print(table)
+    print(text)
     if args.out:
-        args.out.write_text(header + table + "\n")
+        args.out.write_text(text)
 
 
 if __name__ == "__main__":

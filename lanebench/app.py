@@ -166,13 +166,18 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
         )
 
     rows: list[dict[str, Any]] = []
-    start = time.perf_counter()
-    bar = tqdm(range(n_frames), desc=f"localizing {rec.name}", unit="frame", disable=not cfg.logging.progress, leave=False)
     partial = PartialTable(out_dir / "per_frame.partial.csv")  # finished frames survive an interruption
+    # fps, everywhere (progress bar, summary, metrics.json): frames / wall-clock seconds of this loop, from before
+    # the first frame is read to after the last one is logged; set-up before it and the summary after it excluded.
+    # smoothing=0 makes the bar show that same running average, not a recent rate.
+    start = time.perf_counter()
+    bar = tqdm(
+        range(n_frames), desc=f"localizing {rec.name}", unit="frame", disable=not cfg.logging.progress, leave=False, smoothing=0
+    )
+    images = rec.prefetched(n_frames)  # None: unreadable, truncated or wrongly sized (warned; dataset.strict=true raises)
     try:
-        for i in bar:
+        for i, image in zip(bar, images, strict=True):
             t0 = time.perf_counter()
-            image = rec.try_image(i)  # None: unreadable, truncated or wrongly sized (warned; dataset.strict=true raises)
             readable = image is not None
             image = image if readable else rec.blank_image()
             feats = extractor.extract(image)
@@ -192,6 +197,7 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
             if np.isfinite(row["nn_rmse_px"]):
                 bar.set_postfix(rmse_px=f"{row['nn_rmse_px']:.1f}", status=est.status)
     finally:  # an interrupted run keeps its recording and table up to the last finished frame
+        images.close()  # stops the reader thread
         if logger is not None:
             logger.close()
         partial.close()

@@ -12,7 +12,9 @@ import math
 import re
 import shutil
 import struct
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -142,6 +144,18 @@ class Recording:
                 raise
             warn(f"{exc} (frame {i} flagged 'unreadable'; dataset.strict=true stops instead)")
             return None
+
+    def prefetched(self, n: int, depth: int = 4) -> Iterator[np.ndarray | None]:
+        """try_image(0), ..., try_image(n - 1) in order, read and decoded on one background thread up to `depth`
+        frames ahead: OpenCV's decoder releases the GIL, so decoding overlaps the localization of earlier frames.
+        A strict run's RecordingError is raised here, at the frame it belongs to."""
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lanebench-reader") as pool:
+            pending = deque(pool.submit(self.try_image, i) for i in range(min(depth, n)))
+            for i in range(n):
+                image = pending.popleft().result()
+                if i + depth < n:
+                    pending.append(pool.submit(self.try_image, i + depth))
+                yield image
 
     def blank_image(self) -> np.ndarray:
         """A black frame of the camera's size: what an unreadable frame shows in the logs."""
