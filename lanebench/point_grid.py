@@ -18,6 +18,8 @@ class PointGrid:
     _shape: tuple[int, int] = field(init=False, repr=False)
     _order: np.ndarray = field(init=False, repr=False)
     _starts: np.ndarray = field(init=False, repr=False)
+    _x: np.ndarray = field(init=False, repr=False)  # the points' coordinates as contiguous columns
+    _y: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float64).reshape(-1, 2)
@@ -29,6 +31,18 @@ class PointGrid:
         key = ij[:, 1] * nx + ij[:, 0]
         self._order = np.argsort(key, kind="stable")
         self._starts = np.searchsorted(key[self._order], np.arange(nx * ny + 1))
+        self._x, self._y = pts[:, 0].copy(), pts[:, 1].copy()
+
+    def in_rectangle(self, centre: np.ndarray, half_length: float, half_width: float) -> np.ndarray:
+        """Ascending indices of the points inside the rectangle of the given half sides around `centre` (x, y,
+        heading), its length along the heading: the cells under its bounding square, then a test per point."""
+        c, s = np.cos(centre[2]), np.sin(centre[2])
+        reach = np.hypot(half_length, half_width)  # the rectangle lies in this square around its centre
+        idx = self.in_box(centre[:2] - reach, centre[:2] + reach)
+        dx, dy = self._x.take(idx) - centre[0], self._y.take(idx) - centre[1]
+        inside = np.abs(dx * c + dy * s) <= half_length
+        inside &= np.abs(dy * c - dx * s) <= half_width
+        return idx[inside]
 
     def _cells(self, pts: np.ndarray) -> np.ndarray:
         return np.floor((pts - self._lo) / self.cell).astype(np.int64)

@@ -113,6 +113,19 @@ def test_point_grid_box_is_the_brute_force_box() -> None:
         assert np.array_equal(np.flatnonzero(inside), idx[np.all((pts[idx] >= lo) & (pts[idx] <= hi), axis=1)])
 
 
+def test_point_grid_rectangle_is_the_brute_force_rectangle() -> None:
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-20, 30, (20_000, 2))
+    grid = PointGrid(pts, 1.0)
+    for _ in range(50):
+        centre = np.array([*rng.uniform(-25, 30, 2), rng.uniform(-np.pi, np.pi)])
+        hl, hw = rng.uniform(0.5, 4, 2)
+        c, s = np.cos(centre[2]), np.sin(centre[2])
+        local = (pts - centre[:2]) @ np.array([[c, -s], [s, c]])  # world -> rectangle axes
+        inside = (np.abs(local[:, 0]) <= hl) & (np.abs(local[:, 1]) <= hw)
+        assert np.array_equal(grid.in_rectangle(centre, hl, hw), np.flatnonzero(inside))
+
+
 def test_map_cache_hit_reuses_features(handmade_recording: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import lanebench.pipeline as pipeline_module
 

@@ -102,17 +102,18 @@ def fit_lane_lines(x: np.ndarray, y: np.ndarray, x_range: tuple[float, float], c
     hist = np.convolve(hist, np.ones(5) / 5, mode="same")
     starts = _peaks(hist, max(1, int(cfg.min_separation / res)), cfg.min_pixels / 20, cfg.max_lines)
     win_h = (x1 - x0) / cfg.n_windows
+    rows = [np.flatnonzero((x >= x0 + w * win_h) & (x < x0 + (w + 1) * win_h)) for w in range(cfg.n_windows)]
+    row_y = [y[r] for r in rows]  # each window row's points once, in their order, for every line
     fits: list[LaneFit] = []
     for p in starts:
         centre = 0.5 * (edges[p] + edges[p + 1])
         slope = 0.0  # lateral drift per window, extrapolated so that windows follow curves
         taken = np.zeros(len(x), bool)
         for w in range(cfg.n_windows):
-            lo, hi = x0 + w * win_h, x0 + (w + 1) * win_h
-            sel = (x >= lo) & (x < hi) & (np.abs(y - centre) < cfg.window_half_width)
-            taken |= sel
+            sel = np.abs(row_y[w] - centre) < cfg.window_half_width
+            taken[rows[w][sel]] = True
             if sel.sum() >= 5:
-                found = float(np.mean(y[sel]))
+                found = float(np.mean(row_y[w][sel]))
                 slope = found - centre + slope if w > 0 else 0.0
                 centre = found
             centre += slope

@@ -120,7 +120,7 @@ class PaperLocalizer:
         if self.offsets is None:
             self.offsets = initial_offsets(s.n_initial, s.spread_xy, np.radians(s.spread_yaw_deg), s.pattern, s.seed)
         self.offsets = np.asarray(self.offsets, dtype=np.float64).reshape(-1, 3)
-        self._grid = PointGrid(self.map_cloud, max(s.roi_length, s.roi_width))  # the crop looks at a few cells only
+        self._grid = PointGrid(self.map_cloud, max(s.roi_length, s.roi_width) / 4)  # the crop looks at a few dozen cells
         self.backend.set_map(self.map_cloud)  # every ROI is a crop of the map: its nearest table is built once
         self.start(np.zeros(3))
 
@@ -169,14 +169,9 @@ class PaperLocalizer:
         """Map points inside the heading-oriented ROI rectangle, and its 4 world corners."""
         s = self.settings
         centre = compose(predicted, np.array([s.roi_forward_offset, 0.0, 0.0]))
-        c, sn = np.cos(centre[2]), np.sin(centre[2])
         hl, hw = s.roi_length / 2, s.roi_width / 2
-        reach = np.hypot(hl, hw)  # the rectangle lies in this square around its centre
-        near = self.map_cloud[self._grid.in_box(centre[:2] - reach, centre[:2] + reach)]
-        local = (near - centre[:2]) @ np.array([[c, -sn], [sn, c]])  # world -> ROI axes
-        inside = (np.abs(local[:, 0]) <= hl) & (np.abs(local[:, 1]) <= hw)
         corners = transform_points(centre, np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]]))
-        return near[inside], corners
+        return self.map_cloud[self._grid.in_rectangle(centre, hl, hw)], corners
 
     def predict(self, previous: np.ndarray, odometry_step: np.ndarray | None) -> np.ndarray:
         """Next frame's prediction: the previous result, plus the odometry step if enabled."""

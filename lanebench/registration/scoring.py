@@ -49,17 +49,19 @@ def p2p_step(src: LocalSource, rot: np.ndarray, w: np.ndarray, r: np.ndarray) ->
     form so float32 inputs stay accurate at the fixed point. The sums are elementwise products reduced
     along each row (numpy's pairwise summation), not matmuls: no BLAS, so no BLAS thread pool (whose
     threaded gemv stalls under CPU contention) and each start's arithmetic is independent of the batch.
+    Their order is part of the result: a start that slides along a line ends where round-off lets it, and
+    the lowest NN RMSE among starts can change with it.
     """
-    sums = np.empty((len(w), 4))
-    sums[:, 0] = w.sum(axis=1)
-    sums[:, 1:] = (w[:, None, :] * src.moments[None]).sum(axis=2)  # sum w s (x, y), sum w |s|^2
+    weight = w.sum(axis=1).astype(np.float64)
+    moments = (w[:, None, :] * src.moments[None]).sum(axis=2).astype(np.float64)  # sum w s (x, y), sum w |s|^2
     wr = r * w
-    rs = np.stack([wr.sum(axis=1), (wr * src.conj).sum(axis=1)], axis=1).astype(np.complex128)  # sum w r, sum w r conj(s)
-    weight = sums[:, 0]
+    sum_r = wr.sum(axis=1).astype(np.complex128)  # sum w r
+    wr *= src.conj
+    sum_rs = wr.sum(axis=1).astype(np.complex128)  # sum w r conj(s)
     inv = 1.0 / np.maximum(weight, 1e-12)
-    u_bar = rot * (sums[:, 1] + 1j * sums[:, 2]) * inv  # weighted mean of the rotated source
-    r_bar = rs[:, 0] * inv
-    m = sums[:, 3] - weight * (u_bar.real**2 + u_bar.imag**2) + np.conj(rot) * rs[:, 1] - weight * r_bar * np.conj(u_bar)
+    u_bar = rot * (moments[:, 0] + 1j * moments[:, 1]) * inv  # weighted mean of the rotated source
+    r_bar = sum_r * inv
+    m = moments[:, 2] - weight * (u_bar.real**2 + u_bar.imag**2) + np.conj(rot) * sum_rs - weight * r_bar * np.conj(u_bar)
     mag = np.abs(m)
     d_rot = np.where(mag > 0, m, 1.0) / np.where(mag > 0, mag, 1.0)
     d_t = r_bar + (1.0 - d_rot) * u_bar
