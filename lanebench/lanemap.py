@@ -462,15 +462,17 @@ class LaneMap:
         u, v = np.where(inside, u, 0), np.where(inside, v, 0)
         q = np.zeros((len(pts), 2))
         n = np.zeros((len(pts), 2))
-        cls_arr = np.broadcast_to(np.asarray(cls, dtype=np.int8), (len(pts),))
-        for c in np.unique(cls_arr):
-            sel = cls_arr == c
-            t = self.tables[int(c)]
+        codes = np.broadcast_to(np.asarray(cls, dtype=np.int8), (len(pts),))
+        present = np.flatnonzero(np.bincount(codes.astype(np.intp))).tolist()  # small codes >= 0: counted, not sorted
+        everywhere = np.arange(len(pts))
+        for c in present:
+            t = self.tables[c]
+            sel = everywhere if len(present) == 1 else np.flatnonzero(codes == c)
             lab = t.labels(v[sel], u[sel])
             inside[sel] &= lab > 0
             q[sel] = t.world[lab]
             n[sel] = t.normal[lab]
-            open_end = np.flatnonzero(sel)[t.open_end[lab]]
+            open_end = sel[t.open_end[lab]]
             if len(open_end):
                 off = np.einsum("ni,ni->n", pts[open_end] - q[open_end], n[open_end])
                 q[open_end] = pts[open_end] - off[:, None] * n[open_end]

@@ -88,7 +88,7 @@ def remove_small_clusters(mask: np.ndarray, min_area_px: int) -> np.ndarray:
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     keep = np.zeros(n, bool)
     keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_area_px
-    return (keep[labels] * 255).astype(np.uint8)
+    return np.where(keep, 255, 0).astype(np.uint8)[labels]  # one uint8 gather per pixel
 
 
 def wide_strokes(mask: np.ndarray, max_width_px: float) -> np.ndarray:
