@@ -104,7 +104,7 @@ def test_map_window_answers_like_a_table_of_the_crop() -> None:
     cloud = lane_map()
     crop = cloud[(cloud[:, 0] > 0.6) & (cloud[:, 0] < 2.8)]  # the source (x 1.0 .. 2.4) lies well inside, as in a ROI
     own = GridLookup(crop, cell=0.005, margin=0.1)
-    window = GridLookup(cloud, cell=0.005, margin=0.1).window(crop)
+    window = GridLookup(cloud, cell=0.005, margin=0.105).window(crop, 0.1)
     assert window is not own and window._table.base is not None  # a view into the map's table, not a new one
     rng = np.random.default_rng(1)
     q = rng.uniform(crop.min(0) + np.array([0.3, -0.2]), crop.max(0) + np.array([-0.3, 0.2]), (5000, 2))  # > 0.3 m from the rest

@@ -89,7 +89,7 @@ class GridLookup:
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=np.float64)
         self.points = pts
-        lo, w, h = self._raster(pts)
+        lo, w, h = self._raster(pts, self.margin)
         self._corner = lo
         self.origin = lo + 0.5 * self.cell
         self.scale = float(self.cell)
@@ -108,35 +108,37 @@ class GridLookup:
         label_xy[1:].view(np.float32).reshape(-1, 2)[:] = local[first]
         self._table = label_xy.take(labels).view(np.float32).reshape(h, w, 2)
 
-    def _raster(self, pts: np.ndarray) -> tuple[np.ndarray, int, int]:
+    def _raster(self, pts: np.ndarray, margin: float) -> tuple[np.ndarray, int, int]:
         """(lower corner, columns, rows) of the raster around `pts`, `margin` wide on every side.
 
         The lowest point sits at a cell centre: map clouds sit on a grid of pixel centres, so with
         cell = map resolution every point owns one cell and lookups carry no along-line bias.
         """
-        pad = np.ceil(self.margin / self.cell) * self.cell + 0.5 * self.cell
+        pad = np.ceil(margin / self.cell) * self.cell + 0.5 * self.cell
         xs, ys = pts[:, 0], pts[:, 1]  # (1-D reductions: much faster than reducing axis 0 of an Mx2 array)
         lo = np.array([xs.min(), ys.min()]) - pad
         hi = np.array([xs.max(), ys.max()]) + pad
         return lo, int(np.ceil((hi[0] - lo[0]) / self.cell)) + 1, int(np.ceil((hi[1] - lo[1]) / self.cell)) + 1
 
-    def window(self, target: np.ndarray) -> GridLookup:
+    def window(self, target: np.ndarray, margin: float) -> GridLookup:
         """The lookup of `target`, a subset of these points (a map ROI), read from this table instead of built.
 
-        It has the raster, local frame and border of `GridLookup(target)`, so queries near the target get the
-        same nearest point; its cells name the nearest of *all* these points, which differs only for a query
-        whose nearest point is not in `target` (farther from the target than from the rest). A target off this
-        raster's grid, or reaching beyond it, gets its own table.
+        It has the raster, local frame and border of `GridLookup(target, margin=margin)`, so queries near the
+        target get the same nearest point; its cells name the nearest of *all* these points, which differs only
+        for a query whose nearest point is not in `target` (farther from the target than from the rest). A target
+        off this raster's grid, or reaching beyond it, gets its own table: give this table a margin one cell
+        wider, so that round-off in the last column never does that.
         """
         tgt = np.asarray(target, dtype=np.float64).reshape(-1, 2)
-        lo, w, h = self._raster(tgt)
+        lo, w, h = self._raster(tgt, margin)
         shift = (lo - self._corner) / self.cell
         c0, r0 = (int(v) for v in np.rint(shift))
         rows, cols = self._labels.shape
         aligned = np.abs(shift - (c0, r0)).max() < 1e-6
         if not (aligned and c0 >= 0 and r0 >= 0 and c0 + w <= cols and r0 + h <= rows):
-            return GridLookup(tgt, cell=self.cell, margin=self.margin)
+            return GridLookup(tgt, cell=self.cell, margin=margin)
         view = copy.copy(self)
+        view.margin = margin
         view._corner = lo
         view.origin = lo + 0.5 * self.cell
         view._labels = self._labels[r0 : r0 + h, c0 : c0 + w]
@@ -238,7 +240,8 @@ class TargetCache:
         """Index the whole map cloud (Mx2) once; the targets that follow are subsets of it."""
         if self.nearest == "lookup":
             with opencv_single_thread():
-                self._map = GridLookup(np.asarray(cloud, dtype=np.float64).reshape(-1, 2), cell=self.cell, margin=self.margin)
+                cloud = np.asarray(cloud, dtype=np.float64).reshape(-1, 2)
+                self._map = GridLookup(cloud, cell=self.cell, margin=self.margin + self.cell)  # a cell to spare: see window
         self._target = self._index = None
 
     def update(self, target: np.ndarray) -> bool:
@@ -247,7 +250,7 @@ class TargetCache:
         if self._target is not None and self._target.shape == tgt.shape and np.array_equal(self._target, tgt):
             return False
         if self._map is not None and len(tgt):
-            self._index = self._map.window(tgt)
+            self._index = self._map.window(tgt, self.margin)
         else:
             with opencv_single_thread():
                 self._index = build_index(self.nearest, tgt, cell=self.cell, margin=self.margin)
