@@ -18,6 +18,8 @@ Libraries run on the default recording only. The end-to-end rows are `app.run` w
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import tempfile
 import time
 from pathlib import Path
@@ -28,7 +30,7 @@ import pandas as pd
 from lanebench.app import _odometry_step, run
 from lanebench.config import compose
 from lanebench.datasets import synthetic_config
-from lanebench.localizers import FrameInput
+from lanebench.localizers import FrameInput, Localizer
 from lanebench.pipeline import Pipeline, build_pipeline
 from lanebench.world.generate import cached_recording
 
@@ -37,10 +39,13 @@ KS = (1, 5, 9, 25)
 QUIET = ["logging.rerun=false", "logging.progress=false"]
 
 
-def time_cell(pipe: Pipeline, images: list[np.ndarray], backend: str | None, k: int) -> dict[str, float]:
-    """Median milliseconds per frame of each stage, tracking from the true first pose (backend None: the
-    pipeline's own localizer, robust tracker or particle filter)."""
-    localizer = pipe.localizer(backend, n_initial=k) if backend is not None else pipe.make_localizer()
+def make_localizer(pipe: Pipeline, backend: str | None, k: int) -> Localizer:
+    """The paper localizer with `backend` and K = `k`, or (backend None) the pipeline's own localizer."""
+    return pipe.localizer(backend, n_initial=k) if backend is not None else pipe.make_localizer()
+
+
+def time_cell(pipe: Pipeline, images: list[np.ndarray], localizer: Localizer) -> dict[str, float]:
+    """Median milliseconds per frame of each stage, tracking from the true first pose."""
     localizer.start(pipe.truth(0))
     bev, extract, register = [], [], []
     for i, image in enumerate(images):
@@ -60,7 +65,8 @@ def time_cell(pipe: Pipeline, images: list[np.ndarray], backend: str | None, k: 
 
 def repeated_cell(pipe: Pipeline, images: list[np.ndarray], backend: str | None, k: int, repeats: int) -> dict[str, float]:
     """Median over `repeats` runs of each stage's median, their sum and the fps it gives."""
-    runs = [time_cell(pipe, images, backend, k) for _ in range(repeats)]
+    localizer = make_localizer(pipe, backend, k)
+    runs = [time_cell(pipe, images, localizer) for _ in range(repeats)]
     ms = {name: float(np.median([r[name] for r in runs])) for name in runs[0]}
     total = sum(ms.values())
     return {**ms, "total": total, "fps": 1e3 / total}
@@ -70,6 +76,23 @@ def table_row(recording: str, localizer: str, backend: str, k: int, cell: dict[s
     """One row of the table: which recording, localizer and backend, K, ms per stage, fps."""
     stages = {f"{n} ms": v for n, v in cell.items() if n != "fps"}
     return {"recording": recording, "localizer": localizer, "backend": backend, "K": k, **stages, "fps": cell["fps"]}
+
+
+def profile_table(pipe: Pipeline, images: list[np.ndarray], backend: str | None, top: int) -> pd.DataFrame:
+    """The `top` functions by own time (cProfile) of one run over `images`, in ms per frame: what limits the rate."""
+    localizer = make_localizer(pipe, backend, 9)  # built outside the profile, as outside the timings
+    profiler = cProfile.Profile()
+    profiler.runcall(time_cell, pipe, images, localizer)
+    stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]
+    rows = [
+        {
+            "function": f"{Path(file).name}:{line} {name}",
+            "calls per frame": calls / len(images),
+            "ms per frame": 1e3 * own / len(images),
+        }
+        for (file, line, name), (_, calls, own, _, _) in stats.items()
+    ]
+    return pd.DataFrame(rows).sort_values("ms per frame", ascending=False).head(top)
 
 
 def folder_path(folder: str, frames: int) -> Path:
@@ -95,15 +118,18 @@ def main() -> None:
     parser.add_argument("--ks", nargs="+", type=int, default=list(KS))
     parser.add_argument("--folder", default="kidney", help="dataset=folder recording: a folder, or a built-in track name")
     parser.add_argument("--e2e-frames", type=int, default=300)
+    parser.add_argument("--profile", type=int, default=0, help="also list the N costliest functions (default recording)")
     parser.add_argument("--out", type=Path, default=None, help="also write the tables to this Markdown file")
     args = parser.parse_args()
 
     folder = folder_path(args.folder, max(args.frames, args.e2e_frames))
     datasets = {"default": [], f"folder ({args.folder})": ["dataset=folder", f"dataset.path={folder}"]}
     rows, e2e = [], []
+    images_default: list[np.ndarray] = []
     for name, dataset in datasets.items():
         pipe = build_pipeline(compose([*QUIET, *dataset]))
         images = [pipe.recording.image(i) for i in range(min(args.frames, len(pipe.recording)))]
+        images_default = images if name == "default" else images_default
         for backend in args.backends if name == "default" else ["custom"]:
             for k in args.ks if name == "default" else [9]:
                 cell = repeated_cell(pipe, images, backend, k, args.repeats)
@@ -118,6 +144,15 @@ def main() -> None:
             fps = float(np.median([end_to_end(dataset, method, args.e2e_frames) for _ in range(args.repeats)]))
             e2e.append({"recording": name, "localizer": method, "frames": args.e2e_frames, "wall fps": fps})
             print(f"{name:16s} {method:10s} end to end {fps:6.1f} fps", flush=True)
+    profiles = ""
+    if args.profile:
+        for method in ("paper", "robust"):
+            pipe_p = build_pipeline(compose([*QUIET, f"localizer={method}"]))
+            shown = profile_table(pipe_p, images_default, "custom" if method == "paper" else None, args.profile)
+            profiles += (
+                f"\n\nWhere the time goes, {method}{' custom K = 9' if method == 'paper' else ''}, default recording "
+                f"(cProfile, own time; the profiler slows small calls):\n\n{shown.to_markdown(index=False, floatfmt='.2f')}"
+            )
     table = pd.DataFrame(rows).to_markdown(index=False, floatfmt=".1f")
     e2e_table = pd.DataFrame(e2e).to_markdown(index=False, floatfmt=".1f")
     options = [
@@ -127,6 +162,7 @@ def main() -> None:
         *([] if args.ks == list(KS) else [f"--ks {' '.join(map(str, args.ks))}"]),
         *([] if args.folder == "kidney" else [f"--folder {args.folder}"]),
         *([] if args.e2e_frames == 300 else [f"--e2e-frames {args.e2e_frames}"]),
+        *([f"--profile {args.profile}"] if args.profile else []),
         *([f"--out {args.out}"] if args.out else []),
     ]
     text = (
@@ -135,7 +171,7 @@ def main() -> None:
         f"recording read as `dataset=folder`), median ms per frame, median of {args.repeats} runs.\n\n"
         f"{table}\n\nEnd to end: `python -m lanebench logging.rerun=false dataset.max_frames={args.e2e_frames}` (decoding "
         f"on the reader thread included; fps = frames / wall seconds of the frame loop), median of {args.repeats} runs.\n\n"
-        f"{e2e_table}\n"
+        f"{e2e_table}{profiles}\n"
     )
     print(text)
     if args.out:
