@@ -97,3 +97,20 @@ def test_bad_recordings_give_one_clear_error(
 def test_missing_folder(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="does not exist"):
         load_recording(tmp_path / "nope")
+
+
+def test_prefetched_frames_are_the_frames_in_order(handmade_recording: Path, tmp_path: Path) -> None:
+    """The reader thread yields try_image(i) for every i in order, a bad frame as None; strict raises at it."""
+    root = copy(handmade_recording, tmp_path)
+    rec = load_recording(root)
+    bad = sorted((root / "frames").iterdir())[5]
+    bad.write_bytes(bad.read_bytes()[:100])  # truncated
+    for depth in (1, 3, 50):
+        got = list(rec.prefetched(len(rec), depth=depth))
+        assert [g is None for g in got] == [i == 5 for i in range(len(rec))]
+        assert all(np.array_equal(g, rec.image(i)) for i, g in enumerate(got) if g is not None)
+    rec.strict = True
+    frames = rec.prefetched(len(rec))
+    assert sum(1 for _, _ in zip(range(5), frames, strict=False)) == 5  # frames before the bad one arrive
+    with pytest.raises(RecordingError, match=bad.name):
+        next(frames)
