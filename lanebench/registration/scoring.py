@@ -85,7 +85,9 @@ def residuals(index: NearestIndex, src: LocalSource, rot: np.ndarray, t: np.ndar
     """(K, N) complex64 residuals, nearest target point minus transformed source, of K local poses."""
     p = rot.astype(np.complex64)[:, None] * src.s[None, :]
     p += t.astype(np.complex64)[:, None]
-    return index.nearest_local(p) - p
+    r = index.nearest_local(p)  # a new array: the residual is formed in it
+    r -= p
+    return r
 
 
 def score_poses(
