@@ -51,7 +51,7 @@ class NearestIndex(Protocol):
         ...
 
     def nearest_local(self, p: np.ndarray) -> np.ndarray:
-        """Nearest target point (local frame, complex64) of each complex64 local query point."""
+        """Nearest target point (local frame, complex64) of each complex64 local query point, in a new array."""
         ...
 
 
