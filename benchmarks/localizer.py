@@ -8,8 +8,10 @@ field, pitch / roll, health; the filter's also its particles); then the end-to-e
 
 Two recordings: the default one (dataset=synthetic, the oval) and a `dataset=folder` one (`--folder`: a recording
 folder, or the name of a built-in track, which is written to the cache and read back from there as a folder).
-The per-stage table decodes the frames before timing (image I/O is not part of the pipeline); one process,
-whatever threads each library uses by default; the median over frames, then the median over `--repeats` runs.
+The per-stage table decodes the frames before timing (image I/O is not part of the pipeline) and counts CPU time
+of the process (all its threads; OpenCV set to one thread: the target is one core), so that other jobs on a shared
+machine inflate it far less than wall time; the libraries use whatever threads they use by default (their CPU
+time counts). The median over frames, then the median over `--repeats` runs.
 Libraries run on the default recording only. The end-to-end rows are `app.run` with `logging.rerun=false` on
 `--e2e-frames` frames of each recording: decoding included (on the reader thread), fps as every run reports it
 (frames / wall seconds of the frame loop).
@@ -24,6 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -45,17 +48,17 @@ def make_localizer(pipe: Pipeline, backend: str | None, k: int) -> Localizer:
 
 
 def time_cell(pipe: Pipeline, images: list[np.ndarray], localizer: Localizer) -> dict[str, float]:
-    """Median milliseconds per frame of each stage, tracking from the true first pose."""
+    """Median CPU milliseconds per frame of each stage, tracking from the true first pose."""
     localizer.start(pipe.truth(0))
     bev, extract, register = [], [], []
     for i, image in enumerate(images):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         warped = pipe.extractor.bev.warp(image)
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         feats = pipe.extractor.extract(image)  # includes its own warp: subtract it below
-        t2 = time.perf_counter()
+        t2 = time.process_time()
         localizer.update(FrameInput(i, float(pipe.recording.timestamps[i]), feats, _odometry_step(pipe.recording, i)))
-        t3 = time.perf_counter()
+        t3 = time.process_time()
         del warped
         bev.append(t1 - t0)
         extract.append(max(t2 - t1 - (t1 - t0), 0.0))
@@ -103,11 +106,17 @@ def folder_path(folder: str, frames: int) -> Path:
     return cached_recording(synthetic_config(cfg.dataset.world), Path(str(cfg.dataset.cache_dir)).expanduser(), frames=frames)
 
 
-def end_to_end(dataset: list[str], localizer: str, frames: int) -> float:
-    """fps of one whole run (`app.run`, no Rerun recording) over the first `frames` frames."""
+def end_to_end(dataset: list[str], localizer: str, frames: int, threads: int) -> float:
+    """fps of one whole run (`app.run`, no Rerun recording, OpenCV on `threads` as in `python -m lanebench`)
+    over the first `frames` frames."""
     cfg = compose([*QUIET, *dataset, f"localizer={localizer}", f"dataset.max_frames={frames}"])
-    with tempfile.TemporaryDirectory() as out:
-        return float(run(cfg, Path(out)).summary["fps"])
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            return float(run(cfg, Path(out)).summary["fps"])
+    finally:
+        cv2.setNumThreads(before)
 
 
 def main() -> None:
@@ -121,6 +130,8 @@ def main() -> None:
     parser.add_argument("--profile", type=int, default=0, help="also list the N costliest functions (default recording)")
     parser.add_argument("--out", type=Path, default=None, help="also write the tables to this Markdown file")
     args = parser.parse_args()
+    default_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # the per-stage target is one core; the end-to-end runs get OpenCV's default back
 
     folder = folder_path(args.folder, max(args.frames, args.e2e_frames))
     datasets = {"default": [], f"folder ({args.folder})": ["dataset=folder", f"dataset.path={folder}"]}
@@ -141,7 +152,7 @@ def main() -> None:
             rows.append(table_row(name, method, "likelihood field", 1, cell))
             print(f"{name:16s} {method:10s} {cell['total']:7.1f} ms/frame  {cell['fps']:6.1f} fps", flush=True)
         for method in ("paper", "robust"):
-            fps = float(np.median([end_to_end(dataset, method, args.e2e_frames) for _ in range(args.repeats)]))
+            fps = float(np.median([end_to_end(dataset, method, args.e2e_frames, default_threads) for _ in range(args.repeats)]))
             e2e.append({"recording": name, "localizer": method, "frames": args.e2e_frames, "wall fps": fps})
             print(f"{name:16s} {method:10s} end to end {fps:6.1f} fps", flush=True)
     profiles = ""
@@ -168,7 +179,8 @@ def main() -> None:
     text = (
         f"Regenerate: `python benchmarks/localizer.py {' '.join(options)}`\n\n"
         f"Per stage: first {len(images)} frames of each recording (default: the oval, 640x480; folder: the {args.folder} "
-        f"recording read as `dataset=folder`), median ms per frame, median of {args.repeats} runs.\n\n"
+        f"recording read as `dataset=folder`), median CPU ms per frame (OpenCV on one thread), median of {args.repeats} "
+        "runs.\n\n"
         f"{table}\n\nEnd to end: `python -m lanebench logging.rerun=false dataset.max_frames={args.e2e_frames}` (decoding "
         f"on the reader thread included; fps = frames / wall seconds of the frame loop), median of {args.repeats} runs.\n\n"
         f"{e2e_table}{profiles}\n"
