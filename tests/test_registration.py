@@ -125,3 +125,18 @@ def test_map_window_answers_like_a_table_of_the_crop() -> None:
     for a, b in zip(*results, strict=True):
         np.testing.assert_array_equal(a.pose, b.pose)
         assert a.iterations == b.iterations
+
+
+def test_a_map_too_large_for_one_table_keeps_a_table_per_target() -> None:
+    """set_map on a map whose raster would exceed the bound builds nothing; registration answers as without it."""
+    target, source = problem(np.array([1.0, 0.0, 0.0]), 6)
+    far = np.vstack([target, target[-1] + 1000.0])  # a point 1 km away: a raster of 4e10 cells
+    results = []
+    for cloud in (None, far):
+        icp = CustomIcp(IcpSettings(max_iterations=30))
+        if cloud is not None:
+            icp.set_map(cloud)
+            assert icp._cache._map is None
+        icp.set_target(target)
+        results.append(icp.register(source, np.array([[1.02, 0.01, 0.01]]))[0].pose)
+    np.testing.assert_array_equal(*results)

@@ -23,6 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 _REMAP_LIMIT = 32000  # cv2.remap addresses its source table and its query maps with 16-bit rows / columns
+MAP_TABLE_MAX_CELLS = 50_000_000  # a map-wide nearest table holds 12 bytes a cell (labels, table): about 0.6 GB here
 _REMAP_COLUMNS = 16384  # queries go through remap as rows of this many points, at most _REMAP_LIMIT rows per call
 
 
@@ -237,12 +238,18 @@ class TargetCache:
     _map: GridLookup | None = field(default=None, init=False, repr=False)
 
     def set_map(self, cloud: np.ndarray) -> None:
-        """Index the whole map cloud (Mx2) once; the targets that follow are subsets of it."""
-        if self.nearest == "lookup":
-            with opencv_single_thread():
-                cloud = np.asarray(cloud, dtype=np.float64).reshape(-1, 2)
-                self._map = GridLookup(cloud, cell=self.cell, margin=self.margin + self.cell)  # a cell to spare: see window
-        self._target = self._index = None
+        """Index the whole map cloud (Mx2) once; the targets that follow are subsets of it. A map whose raster
+        would exceed MAP_TABLE_MAX_CELLS keeps a table per target (same answers, built per frame)."""
+        self._target = self._index = self._map = None
+        cloud = np.asarray(cloud, dtype=np.float64).reshape(-1, 2)
+        if self.nearest != "lookup" or len(cloud) == 0:
+            return
+        margin = self.margin + self.cell  # a cell to spare: see GridLookup.window
+        span = np.array([np.ptp(cloud[:, 0]), np.ptp(cloud[:, 1])]) + 2 * margin
+        if np.prod(np.ceil(span / self.cell) + 2) > MAP_TABLE_MAX_CELLS:
+            return
+        with opencv_single_thread():
+            self._map = GridLookup(cloud, cell=self.cell, margin=margin)
 
     def update(self, target: np.ndarray) -> bool:
         """Index `target` (Mx2) unless it equals the cached cloud; True if the index was rebuilt."""
