@@ -30,6 +30,7 @@ from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.stats import norm
 
 from lanebench.geometry import transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
@@ -40,17 +41,36 @@ from lanebench.registration.field import FieldFit, FieldRegistration
 if TYPE_CHECKING:
     from lanebench.localizers.robust import RobustLocalizer
 
+# Frames whose evidence is averaged (the current view): the per-frame noise of a difference needs two degrees of
+# freedom per rival about its mean, and the first frame alone only selected the hypotheses
+WINDOW = 3
+MAD_TO_STD = 1.4826  # a normal's standard deviation per median absolute deviation
+
 
 @dataclass
 class Track:
-    """One hypothesis: a robust-tracker state with its accumulated log-weight."""
+    """One hypothesis: a robust-tracker state with the history of its evidence against the others."""
 
     pose: np.ndarray
     cov: np.ndarray
-    cost: float  # this frame's negative log posterior
+    cost: float  # this frame's negative log posterior, on the whole cloud
     motion: MotionModel
     fit: FieldFit
-    excess: float = 0.0  # summed cost above the best hypothesis (the negative log-likelihood ratio)
+    above: list[float] = field(default_factory=list)  # per frame since the search: cost above that frame's best
+
+    @property
+    def excess(self) -> float:
+        """Mean cost above the frame's best over the last WINDOW frames: the log-likelihood ratio of the current view."""
+        return float(np.mean(self.above[-WINDOW:])) if self.above else 0.0
+
+
+@dataclass(frozen=True)
+class Fit:
+    """One hypothesis's registration on a frame: the fit, the points it used, its prior cost."""
+
+    fit: FieldFit
+    known: np.ndarray  # (N,) bool: the frame's points this pose does not put in unknown map regions
+    prior_cost: float
 
 
 @dataclass
@@ -62,7 +82,6 @@ class HypothesisSet:
     window: SearchWindow | None = None  # None: the whole map
     tracks: list[Track] = field(default_factory=list)
     searches: int = 0
-    driven: float = 0.0  # metres since the search (the hypotheses' median step)
     search_time_s: float = 0.0
     _previous_bev: np.ndarray | None = None
 
@@ -76,22 +95,34 @@ class HypothesisSet:
         f = self.loc.field
         return replace(f, settings=replace(f.settings, correlation=self.search.model.correlation))
 
-    def _points(self, pts: np.ndarray, cls: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The frame's points minus those this pose puts in unknown map regions."""
+    def _known(self, pts: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """Mask of the frame's points this pose does not put in unknown map regions."""
         loc = self.loc
         if not (loc.settings.skip_unknown and loc.unknown is not None):
-            return pts, cls
-        out = loc.unknown.covers(transform_points(pose, pts))
-        return pts[~out], cls[~out]
+            return np.ones(len(pts), bool)
+        return ~loc.unknown.covers(transform_points(pose, pts))
 
-    def _fit(self, pts: np.ndarray, cls: np.ndarray, pose: np.ndarray, prior_cov: np.ndarray | None, dt: float) -> FieldFit:
+    def _fit(self, pts: np.ndarray, cls: np.ndarray, pose: np.ndarray, prior_cov: np.ndarray | None, dt: float) -> Fit:
+        """The registration from `pose` on the points it does not put in unknown map regions."""
         loc = self.loc
-        p, c = self._points(pts, cls, pose)
+        known = self._known(pts, pose)
+        p, c = pts[known], cls[known]
         prior = loc.registration_prior(pose) if prior_cov is None else loc._prior(pose, prior_cov, dt)
         state = np.r_[pose, prior.mean[3:]]
         seen = loc.observable_mount(p, c, state) if loc.field.estimate_mount else None  # the mount belongs to the image
         free = seen is not None and seen.any
-        return self.field.fit(p, c, state, prior, free_mount=free, observable=seen if free else None)
+        fit = self.field.fit(p, c, state, prior, free_mount=free, observable=seen if free else None)
+        dz = fit.state - prior.mean
+        dz[2] = float(wrap_angle(dz[2]))
+        return Fit(fit, known, 0.5 * float(dz @ prior.information @ dz))
+
+    def _score(self, fits: list[Fit], pts: np.ndarray, cls: np.ndarray) -> list[float]:
+        """Each fit's negative log posterior on the same points: those no hypothesis puts in an unknown map region
+        (the search counts such points as fitting, so it picks poses that hide their misfits in glare; skipped
+        in one hypothesis's cost only, they made such a pose look better than the truth)."""
+        common = np.logical_and.reduce([f.known for f in fits])
+        p, c = pts[common], cls[common]
+        return [self.field.cost(*self.field.residuals(p, c, f.fit.state, jacobian=False)[:2]) + f.prior_cost for f in fits]
 
     def _start(self, pts: np.ndarray, cls: np.ndarray, timestamp: float) -> None:
         """Search this frame's thinned cloud, in the window (if any) and on the whole map, and seed the tracks.
@@ -99,20 +130,23 @@ class HypothesisSet:
         whole map is always searched too, since a window can hold a wrong pose that fits alone (a kidnap)."""
         loc = self.loc
         margin = self.search.margin(len(pts), self.probability)
-        tracks = []
+        fits = []
         for window in [self.window, None] if self.window is not None else [None]:
             t0 = time.perf_counter()
             hits = self.search.search(pts, cls, margin, loc.settings.max_hypotheses, window)
             self.search_time_s += time.perf_counter() - t0
             self.searches += 1
-            for pose in hits.poses:
-                fit = self._fit(pts, cls, pose, None, 0.0)
-                if fit.inlier_fraction < loc.settings.min_fit_fraction:
-                    continue
-                motion = MotionModel(loc.motion.kind, loc.settings.odometry_noise, loc.settings.velocity_noise)
-                motion.reset()
-                motion.observe(timestamp, fit.pose, fit.covariance[:3, :3])
-                tracks.append(Track(fit.pose, fit.covariance[:3, :3], fit.cost, motion, fit))
+            fits += [
+                f
+                for f in (self._fit(pts, cls, pose, None, 0.0) for pose in hits.poses)
+                if f.fit.inlier_fraction >= loc.settings.min_fit_fraction
+            ]
+        tracks = []
+        for f, cost in zip(fits, self._score(fits, pts, cls) if fits else [], strict=True):
+            motion = MotionModel(loc.motion.kind, loc.settings.odometry_noise, loc.settings.velocity_noise)
+            motion.reset()
+            motion.observe(timestamp, f.fit.pose, f.fit.covariance[:3, :3])
+            tracks.append(Track(f.fit.pose, f.fit.covariance[:3, :3], cost, motion, f.fit))
         self.window = None
         self.tracks = self._merge(tracks)
 
@@ -147,41 +181,54 @@ class HypothesisSet:
         if len(pts) < loc.settings.min_source_points:
             self._previous_bev = feats.bev
             return self._report(frame, pts, "searching", t0), None
-        spec = loc.extractor.bev.spec
-        view = spec.x_max - spec.x_min
         if not self.tracks:
             self._start(pts, cls, frame.timestamp)
-            self.driven = 0.0
         else:
             step_bev = None
             if self._previous_bev is not None and loc.motion.resolve(frame.odometry_step is not None) == Motion.CONSTANT_VELOCITY:
                 step_bev, _ = loc.bev_motion.step(self._previous_bev, feats.bev, 0.0)
-            alive, steps = [], []
+            alive, fits = [], []
             for t in self.tracks:
-                predicted, cov_pred = self._predict(t, frame, step_bev, dt)
-                fit = self._fit(pts, cls, predicted, cov_pred, dt)
-                if fit.inlier_fraction < loc.settings.min_fit_fraction:
-                    continue
-                steps.append(float(np.hypot(*(fit.pose[:2] - t.pose[:2]))))
-                share = min(1.0, steps[-1] / view)
-                t.pose, t.cov, t.fit, t.cost = fit.pose, fit.covariance[:3, :3], fit, fit.cost
-                t.excess += share * fit.cost  # the best's share is taken off below (only differences matter)
-                t.motion.observe(frame.timestamp, fit.pose, fit.covariance[:3, :3])
-                alive.append(t)
+                f = self._fit(pts, cls, *self._predict(t, frame, step_bev, dt), dt)
+                if f.fit.inlier_fraction >= loc.settings.min_fit_fraction:
+                    alive.append(t)
+                    fits.append(f)
+            for t, f, cost in zip(alive, fits, self._score(fits, pts, cls) if fits else [], strict=True):
+                t.pose, t.cov, t.fit, t.cost = f.fit.pose, f.fit.covariance[:3, :3], f.fit, cost
+                t.motion.observe(frame.timestamp, f.fit.pose, f.fit.covariance[:3, :3])
             self.tracks = self._merge(alive)
-            self.driven += float(np.median(steps)) if steps else 0.0
         self._previous_bev = feats.bev
         if not self.tracks:  # nothing fits: search the whole map again on the next frame
             self.window = None
             return self._report(frame, pts, "searching", t0), None
-        margin = self.search.margin(len(pts), self.probability)
-        least = min(t.excess for t in self.tracks)
+        best = min(t.cost for t in self.tracks)
         for t in self.tracks:
-            t.excess -= least
-        self.tracks = [t for t in self.tracks if t.excess <= margin]
-        if self.driven >= view and len(self.tracks) == 1:
+            t.above.append(t.cost - best)
+        self._prune()
+        if len(self.tracks) == 1 and len(self.tracks[0].above) >= WINDOW:
             return self._report(frame, pts, "resolved", t0), self.tracks[0]
         return self._report(frame, pts, "searching", t0), None
+
+    def _prune(self) -> None:
+        """Drop every hypothesis whose cost above the leader (the least excess), averaged over the last WINDOW
+        frames, passes the margin: the innovation test's normal quantile times the measured noise of such a
+        mean (the rivals' per-frame scatter about their own means, pooled: the median absolute deviation), and
+        at least the log-odds of that probability. The current view, not the sum over frames: consecutive
+        frames see the same paint, so they are not independent evidence; and a view that has renewed since the
+        search brings the new paint's evidence in full."""
+        if len(self.tracks) == 1 or len(self.tracks[0].above) < WINDOW:
+            return
+        above = np.array([t.above for t in self.tracks])  # every track lives since the same search
+        lead = int(np.argmin(above[:, -WINDOW:].mean(axis=1)))
+        diff = above - above[lead]
+        rivals = np.delete(diff, lead, axis=0)
+        scatter = rivals - rivals.mean(axis=1, keepdims=True)
+        n = above.shape[1]
+        noise = MAD_TO_STD * float(np.median(np.abs(scatter))) * np.sqrt(n / (n - 1))
+        p = self.probability
+        margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))))
+        keep = diff[:, -WINDOW:].mean(axis=1) <= margin
+        self.tracks = [t for t, k in zip(self.tracks, keep, strict=True) if k]
 
     def _weights(self) -> np.ndarray:
         excess = np.array([t.excess for t in self.tracks])
