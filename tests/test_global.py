@@ -3,6 +3,7 @@ small non-symmetric map, and a kidnapped recording is detected as lost and then 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -125,25 +126,53 @@ def test_kidnap_recording_keeps_counting_odometry(kidnapped: Path, synthetic_rec
     assert step_gt[15] > 0.4 and step_odo[15] < 2 * step_odo[14]  # the camera jumps, odometry does not
 
 
-def test_kidnapped_vehicle_is_detected_lost_and_searched_for(kidnapped: Path, tmp_path: Path) -> None:
-    """The jump is flagged lost at once, the search that follows never claims a wrong pose, and keeps the
-    true pose among its hypotheses while the car drives on."""
-    cfg = compose(["dataset=folder", f"dataset.path={kidnapped}", "localizer=robust", "localizer.motion=odometry"])
+@dataclass
+class KidnapRun:
+    """Per frame of a kidnapped recording: status, distance from the truth, nearest hypothesis (inf: none)."""
+
+    statuses: list[str]
+    offsets: np.ndarray
+    nearest_hypothesis: np.ndarray
+    recoveries: int
+
+
+def drive_kidnapped(path: Path) -> KidnapRun:
+    """The robust tracker with odometry over a spliced recording, from its first true pose."""
+    cfg = compose(["dataset=folder", f"dataset.path={path}", "localizer=robust", "localizer.motion=odometry"])
     pipe = build_pipeline(cfg)
     rec = pipe.recording
     loc = pipe.make_localizer()
     loc.start(rec.initial_pose)
-    statuses, kept = [], []
+    statuses, offsets, nearest = [], [], []
     for i in range(len(rec)):
         odo = relative(rec.odometry.pose(i - 1), rec.odometry.pose(i)) if i else None
         est = loc.update(FrameInput(i, float(rec.timestamps[i]), pipe.extractor.extract(rec.image(i)), odo))
         truth = rec.groundtruth.pose(i)
         statuses.append(est.status)
-        off = np.hypot(est.pose[0] - truth[0], est.pose[1] - truth[1])
-        assert not (est.status == "ok" and off > 0.10 and i > 16), (i, off)  # no wrong pose claimed after the jump
-        if est.view.hypotheses is not None and len(est.view.hypotheses):
-            h = est.view.hypotheses
-            kept.append(float(np.min(np.hypot(h[:, 0] - truth[0], h[:, 1] - truth[1]))))
-    assert all(s in ("ok", "degenerate") for s in statuses[:15])
-    assert "lost" in statuses[15:17] and loc.recoveries >= 1
-    assert kept and max(kept[-5:]) < 0.05, kept  # the true pose is among the hypotheses
+        offsets.append(float(np.hypot(*(est.pose[:2] - truth[:2]))))
+        h = est.view.hypotheses
+        nearest.append(float(np.min(np.hypot(*(h[:, :2] - truth[:2]).T))) if h is not None and len(h) else np.inf)
+    return KidnapRun(statuses, np.array(offsets), np.array(nearest), loc.recoveries)
+
+
+def test_kidnapped_vehicle_is_detected_lost_and_searched_for(kidnapped: Path) -> None:
+    """A jump along the lap to where the markings repeat: flagged lost at once, and the search that follows
+    never claims a wrong pose and keeps the true pose among its hypotheses while the car drives on."""
+    run = drive_kidnapped(kidnapped)
+    claimed = np.array([s == "ok" for s in run.statuses])
+    assert not (claimed[17:] & (run.offsets[17:] > 0.10)).any(), run.offsets  # no wrong pose claimed after the jump
+    assert all(s in ("ok", "degenerate") for s in run.statuses[:15])
+    assert "lost" in run.statuses[15:17] and run.recoveries >= 1
+    assert run.nearest_hypothesis[-5:].max() < 0.05, run.nearest_hypothesis  # the true pose is among the hypotheses
+
+
+def test_kidnapped_vehicle_is_recovered_within_10_frames(synthetic_recording: Path, tmp_path: Path) -> None:
+    """A jump 1.7 m back, to a stretch that no other place of the map looks like (global initialisation from
+    there resolves within 7 frames): lost at once, then a correct fix within 10 frames and no wrong claim."""
+    run = drive_kidnapped(splice_recording(synthetic_recording, tmp_path / "rec", (25, 40), (5, 20)))
+    fixed = np.array([s in ("ok", "degenerate") for s in run.statuses])
+    assert fixed[:15].all() and (run.offsets[:15] < 0.05).all()
+    assert run.statuses[15] == "lost" and run.recoveries == 1
+    again = np.flatnonzero(fixed[16:] & (run.offsets[16:] < 0.05))
+    assert len(again) and again[0] + 1 <= 10, (run.statuses, np.round(run.offsets, 3))
+    assert not (fixed[15:] & (run.offsets[15:] > 0.10)).any()  # and no wrong pose claimed on the way

@@ -103,10 +103,14 @@ class LikelihoodGrids:
         max_range: float,
         unknown: np.ndarray | None = None,
         road: float | None = None,
+        cautious: bool = False,
     ) -> LikelihoodGrids:
         """Grids at `cell` (a whole number of map pixels) for clouds reaching `max_range` metres; the top level
         blocks are about as wide as that reach. Map pixels in `unknown` (bool raster: saturated glare) get the
-        full gain: there the map cannot rule a marking out, and the bound must stay a bound. With `road`, the
+        full gain: there the map cannot rule a marking out. Or, `cautious`, the mean gain of the known road (the
+        pixels within `road` of a marking): what a point dropped anywhere on the road is worth. (At the full gain,
+        a wrong pose that puts its misfits in glare can outscore the truth by more than the margin; at the
+        road's mean, a true pose with many points in glare can fall below it: GlobalSearch searches both.) With `road`, the
         vehicle is only placed within that many metres of some marking (a car drives in a lane)."""
         info = lanemap.info
         f = max(1, round(cell / info.resolution))
@@ -122,6 +126,7 @@ class LikelihoodGrids:
         base = np.zeros((3, NY, NX), np.uint8)
         rows = max(1, (1 << 20) // (w * f)) * f  # map rows per block (bounded memory on large maps)
         near = np.zeros((ny * f, nx * f), bool)
+        grids = []
         for c in LineClass:
             t = lanemap.tables[c]
             g = np.zeros((ny * f, nx * f), np.uint8)  # map pixels, rows from the top
@@ -134,7 +139,14 @@ class LikelihoodGrids:
                 g[r0 : r0 + len(lab), :w] = np.rint(model.gain(d) / vmax * QUANTA).astype(np.uint8)
                 if c == LineClass.UNKNOWN:  # every marking
                     near[r0 : r0 + len(lab), :w] = d <= (road if road is not None else np.inf)
-            if unknown is not None:
+            grids.append(g)
+        for c, g in zip(LineClass, grids, strict=True):
+            if unknown is not None and cautious:
+                known = np.zeros_like(near)
+                known[:h, :w] = ~unknown
+                known &= near
+                g[:h, :w][unknown] = np.rint(g[known].mean()) if known.any() else 0
+            elif unknown is not None:
                 g[:h, :w][unknown] = QUANTA
             pooled = g.reshape(ny, f, nx, f).max(axis=(1, 3))[::-1]  # to the cell; rows now run along +y
             base[int(c), pad : pad + ny, pad : pad + nx] = pooled
@@ -159,11 +171,12 @@ class LikelihoodGrids:
         max_range: float,
         unknown: np.ndarray | None = None,
         road: float | None = None,
+        cautious: bool = False,
     ) -> LikelihoodGrids:
         """The grids of this map for this model, built on first use and kept on the LaneMap."""
-        key = ("likelihood_grids", model, round(cell, 9), round(max_range, 6), unknown is not None, road)
+        key = ("likelihood_grids", model, round(cell, 9), round(max_range, 6), unknown is not None, road, cautious)
         if key not in lanemap.derived:
-            lanemap.derived[key] = cls.build(lanemap, model, cell, max_range, unknown, road)
+            lanemap.derived[key] = cls.build(lanemap, model, cell, max_range, unknown, road, cautious)
         return lanemap.derived[key]
 
     # ------------------------------------------------------------------ scoring
@@ -303,6 +316,11 @@ class GlobalSearch:
 
     def __post_init__(self) -> None:
         self.grids = LikelihoodGrids.of(self.lanemap, self.model, self.cell, self.max_range, self.unknown, self.road)
+        self.cautious = (
+            None
+            if self.unknown is None
+            else LikelihoodGrids.of(self.lanemap, self.model, self.cell, self.max_range, self.unknown, self.road, True)
+        )
 
     @classmethod
     def for_map(
@@ -337,11 +355,35 @@ class GlobalSearch:
         self, points: np.ndarray, classes: np.ndarray, margin: float, limit: int, window: SearchWindow | None = None
     ) -> SearchResult:
         """Distinct hypotheses scoring within `margin` (log-likelihood) of the best, at most `limit`, in the window
-        (None: the whole map, every heading) for an already thinned cloud (vehicle frame, within `max_range`)."""
-        g = self.grids
+        (None: the whole map, every heading) for an already thinned cloud (vehicle frame, within `max_range`).
+        On a map with unknown regions, the union of the searches with them at the full gain and at the road's
+        mean (at most `limit` each; a pose both find is kept once, with its full-gain score)."""
         reach = float(np.sqrt((points**2).sum(axis=1).max())) if len(points) else 0.0
         if not len(points) or reach > self.max_range + 1e-9:
             raise ValueError(f"a cloud of {len(points)} points reaching {reach:.3f} m (search built for {self.max_range:.3f} m)")
+        lever = float(np.sqrt(np.mean((points**2).sum(axis=1))))
+        results = [self._search(g, points, classes, margin, limit, window, lever) for g in (self.grids, self.cautious) if g]
+        poses, scores = results[0].poses, results[0].scores
+        for r in results[1:]:
+            both = np.concatenate([poses, r.poses])
+            order = np.r_[np.full(len(poses), np.inf), r.scores]  # the first search's hypotheses stay
+            keep = np.sort(suppress(both, order, self.separation, lever, len(both)))
+            poses, scores = both[keep], np.r_[scores, r.scores][keep]
+        return SearchResult(
+            poses, scores, sum(r.n_leaves for r in results), sum(r.n_scored for r in results), results[0].n_angles
+        )
+
+    def _search(
+        self,
+        g: LikelihoodGrids,
+        points: np.ndarray,
+        classes: np.ndarray,
+        margin: float,
+        limit: int,
+        window: SearchWindow | None,
+        lever: float,
+    ) -> SearchResult:
+        """One branch-and-bound search on grids `g`, then non-maximum suppression."""
         angles = g.angles(self.max_range, window)
         offsets = g.offsets(points, classes, angles)
         ranges = g.cell_range(window)
@@ -350,6 +392,5 @@ class GlobalSearch:
         leaves, scored = branch_and_bound(g, offsets, ranges, int(np.floor(margin / g.unit)))
         poses = g.pose(angles, leaves[:, 0], leaves[:, 1], leaves[:, 2])
         scores = leaves[:, 3] * g.unit
-        lever = float(np.sqrt(np.mean((points**2).sum(axis=1))))
         keep = suppress(poses, scores, self.separation, lever, limit)
         return SearchResult(poses[keep], scores[keep], len(leaves), scored, len(angles))

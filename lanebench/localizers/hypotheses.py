@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -36,7 +35,8 @@ from lanebench.geometry import transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
 from lanebench.localizers.motion import Motion, MotionModel, propagate
-from lanebench.registration.field import FieldFit, FieldRegistration
+from lanebench.localizers.mount import MountFilter
+from lanebench.registration.field import FieldFit, FieldRegistration, ObservableMount, Prior
 
 if TYPE_CHECKING:
     from lanebench.localizers.robust import RobustLocalizer
@@ -55,6 +55,7 @@ class Track:
     cov: np.ndarray
     cost: float  # this frame's negative log posterior, on the whole cloud
     motion: MotionModel
+    mount: MountFilter  # its own camera pitch / roll filter: the mount it sees depends on where it puts the points
     fit: FieldFit
     above: list[float] = field(default_factory=list)  # per frame since the search: cost above that frame's best
 
@@ -70,7 +71,18 @@ class Fit:
 
     fit: FieldFit
     known: np.ndarray  # (N,) bool: the frame's points this pose does not put in unknown map regions
-    prior_cost: float
+    prior: Prior
+    seen: ObservableMount | None  # the mount directions the cloud pinned
+
+    @property
+    def prior_cost(self) -> float:
+        dz = self.fit.state - self.prior.mean
+        dz[2] = float(wrap_angle(dz[2]))
+        return 0.5 * float(dz @ self.prior.information @ dz)
+
+    def update_mount(self, mount: MountFilter) -> None:
+        """Carry the fit's pitch / roll into a hypothesis's mount filter (as the tracker does with its own)."""
+        mount.update(self.prior.mean[3:], 1.0 / np.diag(self.prior.information)[3:], self.fit, self.seen)
 
 
 @dataclass
@@ -89,11 +101,10 @@ class HypothesisSet:
     def probability(self) -> float:
         return self.loc.probability
 
-    @cached_property
+    @property
     def field(self) -> FieldRegistration:
-        """The tracker's field registration on the thinned cloud: every point is its own measurement."""
-        f = self.loc.field
-        return replace(f, settings=replace(f.settings, correlation=self.search.model.correlation))
+        """The tracker's own field registration: every hypothesis registers the cloud the tracker would."""
+        return self.loc.field
 
     def _known(self, pts: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Mask of the frame's points this pose does not put in unknown map regions."""
@@ -102,19 +113,26 @@ class HypothesisSet:
             return np.ones(len(pts), bool)
         return ~loc.unknown.covers(transform_points(pose, pts))
 
-    def _fit(self, pts: np.ndarray, cls: np.ndarray, pose: np.ndarray, prior_cov: np.ndarray | None, dt: float) -> Fit:
-        """The registration from `pose` on the points it does not put in unknown map regions."""
+    def _fit(
+        self,
+        pts: np.ndarray,
+        cls: np.ndarray,
+        pose: np.ndarray,
+        prior_cov: np.ndarray | None,
+        dt: float,
+        mount: MountFilter | None = None,
+    ) -> Fit:
+        """The registration from `pose` (under the prediction `prior_cov` and the hypothesis's `mount`, or, with
+        None, registration alone) on the points it does not put in unknown map regions."""
         loc = self.loc
         known = self._known(pts, pose)
         p, c = pts[known], cls[known]
-        prior = loc.registration_prior(pose) if prior_cov is None else loc._prior(pose, prior_cov, dt)
+        prior = loc.registration_prior(pose) if prior_cov is None else loc._prior(pose, prior_cov, dt, mount)
         state = np.r_[pose, prior.mean[3:]]
         seen = loc.observable_mount(p, c, state) if loc.field.estimate_mount else None  # the mount belongs to the image
         free = seen is not None and seen.any
         fit = self.field.fit(p, c, state, prior, free_mount=free, observable=seen if free else None)
-        dz = fit.state - prior.mean
-        dz[2] = float(wrap_angle(dz[2]))
-        return Fit(fit, known, 0.5 * float(dz @ prior.information @ dz))
+        return Fit(fit, known, prior, seen)
 
     def _score(self, fits: list[Fit], pts: np.ndarray, cls: np.ndarray) -> list[float]:
         """Each fit's negative log posterior on the same points: those no hypothesis puts in an unknown map region
@@ -125,15 +143,17 @@ class HypothesisSet:
         return [self.field.cost(*self.field.residuals(p, c, f.fit.state, jacobian=False)[:2]) + f.prior_cost for f in fits]
 
     def _start(self, pts: np.ndarray, cls: np.ndarray, timestamp: float) -> None:
-        """Search this frame's thinned cloud, in the window (if any) and on the whole map, and seed the tracks.
+        """Search this frame's cloud (thinned as the search scores it), in the window (if any) and on the whole map,
+        and seed the tracks.
         The window's hypotheses are searched apart so that the whole map's limit never crowds them out; the
         whole map is always searched too, since a window can hold a wrong pose that fits alone (a kidnap)."""
         loc = self.loc
-        margin = self.search.margin(len(pts), self.probability)
+        thin, thin_cls = self.search.thin(pts, cls)
+        margin = self.search.margin(len(thin), self.probability)
         fits = []
         for window in [self.window, None] if self.window is not None else [None]:
             t0 = time.perf_counter()
-            hits = self.search.search(pts, cls, margin, loc.settings.max_hypotheses, window)
+            hits = self.search.search(thin, thin_cls, margin, loc.settings.max_hypotheses, window)
             self.search_time_s += time.perf_counter() - t0
             self.searches += 1
             fits += [
@@ -146,7 +166,9 @@ class HypothesisSet:
             motion = MotionModel(loc.motion.kind, loc.settings.odometry_noise, loc.settings.velocity_noise)
             motion.reset()
             motion.observe(timestamp, f.fit.pose, f.fit.covariance[:3, :3])
-            tracks.append(Track(f.fit.pose, f.fit.covariance[:3, :3], cost, motion, f.fit))
+            mount = replace(loc.mount_filter)  # a fresh filter: at the calibration, with its spread
+            f.update_mount(mount)
+            tracks.append(Track(f.fit.pose, f.fit.covariance[:3, :3], cost, motion, mount, f.fit))
         self.window = None
         self.tracks = self._merge(tracks)
 
@@ -177,7 +199,7 @@ class HypothesisSet:
         feats = frame.features
         if feats is None:
             return self._report(frame, np.zeros((0, 2)), "unreadable", t0), None
-        pts, cls = self.search.thin(*loc.measurement(feats, None)[:2])  # one point per marking width, as searched
+        pts, cls = loc.measurement(feats, None)[:2]
         if len(pts) < loc.settings.min_source_points:
             self._previous_bev = feats.bev
             return self._report(frame, pts, "searching", t0), None
@@ -189,13 +211,14 @@ class HypothesisSet:
                 step_bev, _ = loc.bev_motion.step(self._previous_bev, feats.bev, 0.0)
             alive, fits = [], []
             for t in self.tracks:
-                f = self._fit(pts, cls, *self._predict(t, frame, step_bev, dt), dt)
+                f = self._fit(pts, cls, *self._predict(t, frame, step_bev, dt), dt, t.mount)
                 if f.fit.inlier_fraction >= loc.settings.min_fit_fraction:
                     alive.append(t)
                     fits.append(f)
             for t, f, cost in zip(alive, fits, self._score(fits, pts, cls) if fits else [], strict=True):
                 t.pose, t.cov, t.fit, t.cost = f.fit.pose, f.fit.covariance[:3, :3], f.fit, cost
                 t.motion.observe(frame.timestamp, f.fit.pose, f.fit.covariance[:3, :3])
+                f.update_mount(t.mount)
             self.tracks = self._merge(alive)
         self._previous_bev = feats.bev
         if not self.tracks:  # nothing fits: search the whole map again on the next frame
@@ -221,10 +244,8 @@ class HypothesisSet:
         above = np.array([t.above for t in self.tracks])  # every track lives since the same search
         lead = int(np.argmin(above[:, -WINDOW:].mean(axis=1)))
         diff = above - above[lead]
-        rivals = np.delete(diff, lead, axis=0)
-        scatter = rivals - rivals.mean(axis=1, keepdims=True)
-        n = above.shape[1]
-        noise = MAD_TO_STD * float(np.median(np.abs(scatter))) * np.sqrt(n / (n - 1))
+        steps = np.diff(np.delete(diff, lead, axis=0), axis=1)  # frame-to-frame changes of the rivals' differences
+        noise = MAD_TO_STD * float(np.median(np.abs(steps))) / np.sqrt(2.0)
         p = self.probability
         margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))))
         keep = diff[:, -WINDOW:].mean(axis=1) <= margin

@@ -171,6 +171,7 @@ class RobustLocalizer:
         self.search: HypothesisSet | None = None if pose is not None else HypothesisSet(self, self.global_search)
         self._lost_at: list[float] = []  # odometer readings (metres driven) of recent lost frames
         self._odometer = 0.0
+        self._fit_ok = 0.0  # fit fraction of the last frame graded ok / degenerate (none yet)
         self.recoveries = 0
         pose = np.zeros(3) if pose is None else pose
         self._pose = np.asarray(pose, dtype=np.float64).copy()
@@ -196,8 +197,9 @@ class RobustLocalizer:
             pts, cls = pts[~out], cls[~out]
         return pts, cls, skipped
 
-    def _prior(self, predicted: np.ndarray, cov: np.ndarray, dt: float) -> Prior:
-        mean_m, var_m = self.mount_filter.prior(dt)
+    def _prior(self, predicted: np.ndarray, cov: np.ndarray, dt: float, mount: MountFilter | None = None) -> Prior:
+        """The registration's prior: the prediction and the mount filter's (`mount`: a hypothesis's own)."""
+        mean_m, var_m = (self.mount_filter if mount is None else mount).prior(dt)
         pose_information = np.linalg.inv(cov) if self.settings.fusion else self._weak_pose_information()
         return Prior.of(np.r_[predicted, mean_m], pose_information, var_m)
 
@@ -303,9 +305,15 @@ class RobustLocalizer:
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
         # a lost frame calls for a search only when its evidence contradicts the prediction: a correction the
-        # prediction's covariance calls impossible, or under half the fit fraction a frame needs (clutter that
-        # hides half the markings leaves a tracker that agrees with its prediction: the unseen trefoil's lap end)
-        contradicts = innovation > self._innovation_limit or best.inlier_fraction < 0.5 * s.min_fit_fraction
+        # prediction's covariance calls impossible, under half the fit fraction a frame needs (clutter that
+        # hides half the markings leaves a tracker that agrees with its prediction: the unseen trefoil's lap end),
+        # or under half the fit fraction of the last frame graded ok: consecutive frames share most of their
+        # view, so a right pose cannot lose half its fitting points that fast (a kidnap: 1.0 to 0.35 in one frame,
+        # the prior holding the old pose; the trefoil's clutter keeps two thirds of it)
+        fit = best.inlier_fraction
+        contradicts = innovation > self._innovation_limit or fit < 0.5 * max(s.min_fit_fraction, self._fit_ok)
+        if status != "lost":
+            self._fit_ok = fit
         self._watch(status == "lost" and contradicts, float(np.hypot(*(best.pose[:2] - origin))))
         return Estimate(frame.index, best.pose, predicted, status, reported, numbers, view, time.perf_counter() - t0)
 
@@ -361,9 +369,11 @@ class RobustLocalizer:
             self._pose = est.pose.copy()
             return est
         self._pose, self._cov, self.motion, self._first = winner.pose.copy(), winner.cov.copy(), winner.motion, False
+        self.mount_filter = winner.mount
         self._previous_bev = frame.features.bev
         lever = float(np.sqrt(np.mean(np.sum(est.view.source_vehicle**2, axis=1))))
         est.status, _ = self._health(winner.fit, winner.cov, 0.0, lever)
+        self._fit_ok = winner.fit.inlier_fraction if est.status != "lost" else 0.0
         est.covariance = winner.cov.copy()
         est.numbers.update(covariance_columns(winner.cov))
         self.search = None
