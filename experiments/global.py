@@ -100,6 +100,11 @@ def start_row(rows: list[dict]) -> dict:
         "correct by end": bool(len(good)),
         "false confidence frames": int((fixed & (t.pos > FALSE_M).to_numpy()).sum()),
         "truth among first hypotheses": bool(t.truth_kept.iloc[0]),
+        # still searching after 10 frames: with the truth among the hypotheses left (the view is ambiguous), or without
+        "ambiguous at 10": bool(len(t) >= WITHIN and t.status.iloc[WITHIN - 1] == "searching" and t.truth_kept.iloc[WITHIN - 1]),
+        "truth dropped by 10": bool(
+            len(t) >= WITHIN and t.status.iloc[WITHIN - 1] == "searching" and not t.truth_kept.iloc[WITHIN - 1]
+        ),
         "hypotheses at start": int(t.hypotheses.iloc[0]),
         "first frame ms": float(t.ms.iloc[0]),
         "searching ms/frame": float(t.ms[t.status == "searching"].iloc[1:].median())
@@ -179,6 +184,8 @@ def main(argv: Sequence[str] | None = None) -> None:
             fixed_at_all=("first fix frame", lambda x: float((x >= 0).mean())),
             false_confidence_starts=("false confidence frames", lambda x: float((x > 0).mean())),
             truth_in_hypotheses=("truth among first hypotheses", "mean"),
+            ambiguous_at_10=("ambiguous at 10", "mean"),
+            truth_dropped_by_10=("truth dropped by 10", "mean"),
             hypotheses_median=("hypotheses at start", "median"),
             first_frame_ms=("first frame ms", "median"),
             searching_ms=("searching ms/frame", "median"),
@@ -202,7 +209,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"{args.starts} start frames per track spread over the lap, {args.frames} frames each (30 fps, 0.5 m/s), "
         f"init=global; correct = < {POSITION_M * 100:.0f} cm and < {HEADING_DEG:g}°; false confidence = a frame "
         f"claimed ok / degenerate more than {FALSE_M * 100:.0f} cm off; truth in hypotheses = the first frame's "
-        "search kept a hypothesis within 5 cm of the true pose. Times: wall ms on one core of a shared, loaded machine. "
+        "search kept a hypothesis within 5 cm of the true pose; ambiguous at 10 = still searching at the 10th frame "
+        "with the truth among the hypotheses left (rivals explain the view within the margin), truth dropped by 10 = "
+        "still searching without it. Times: wall ms on one core of a shared, loaded machine. "
         f"Kidnap: {args.kidnaps} trials per track, 20 frames tracked from the true pose with odometry, then the "
         f"camera jumps a third of a lap on ({args.frames} frames more) while odometry keeps counting."
     )

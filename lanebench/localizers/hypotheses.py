@@ -1,31 +1,31 @@
-"""Several pose hypotheses tracked at once, until one explains the drive far better than all the others.
+"""Several pose hypotheses tracked at once, until the drive leaves only one that explains the view.
 
 A lane map is ambiguous: a straight looks like every other straight, an arc like the rest of its arc,
 the dashes repeat every period. So a global (or widened local) search returns many hypotheses, and each
-is kept alive as a robust-tracker state: propagated with the same motion model (odometry, or constant
-velocity seeded by the floor texture's motion), registered on the likelihood field under its own
-motion prior, its points in unknown map regions skipped at its own pose. Its evidence is the frame's
-negative log posterior (field cost + prior cost: the prior cost is what punishes a hypothesis whose
-motion disagrees with its view) above the best hypothesis's, summed over frames, each scaled by the
-share of the camera's view that is new since the last frame: consecutive frames see the same paint,
-clutter and map defects again, so one view counts once, however many frames see it (the first frame
-has already selected the hypotheses, within the search's margin). One frame alone can mislead by more
-than the margin: a box or a worn dash in view can make a wrong pose fit better than the true one. A
-hypothesis dies when its markings stop fitting (the health monitor's fit fraction) or when its summed
-excess passes the search's margin: the log-odds of the innovation test's probability plus what a
-quarter marking width of misplacement costs every point (closer than that, the map's paint cannot tell
-two poses apart). Once the car has driven one view length since the search (the view has renewed), a
-hypothesis dominates when it is the only one left. (A posterior-probability test at the innovation test's
-0.999, a log-ratio of 6.9, is not enough: on the kidney, a mirrored pose in the other lane, driving the
-other way, kept fitting about 6 units per view better than the truth and would have won.) Until then
-the frame is `searching`, the reported pose is the most probable hypothesis and the covariance that of the whole
-mixture (weights exp(-excess)).
+is kept alive as a robust-tracker state of its own: its own motion model (odometry, or constant velocity
+seeded by the floor texture's motion) and its own camera pitch / roll filter (the mount a view shows
+depends on where the hypothesis puts it; one shared, never-updated filter let a correct hypothesis drift
+5 cm in 15 frames), registered on the tracker's likelihood field under its own motion prior, its points in
+unknown map regions skipped at its own pose. Its evidence is the frame's negative log posterior (field
+cost + prior cost: the prior cost is what punishes a hypothesis whose motion disagrees with its view),
+computed for every hypothesis on the same points: those that no hypothesis puts in an unknown region (a
+pose that hides its misfits in glare otherwise looks better than the truth). Per frame each hypothesis
+keeps its cost above the frame's best. A hypothesis dies when its markings stop fitting (the health
+monitor's fit fraction) or when its cost above the leader, averaged over the last WINDOW frames (the
+current view: consecutive frames see the same paint, so they are not independent evidence, and frames
+added do not make a ghost less likely), passes the margin: the innovation test's normal quantile times
+the measured frame-to-frame noise of such a difference, and at least the log-odds of the innovation
+test's probability (two exact ghosts differ by little, with little noise) and the cost of one dash missing
+from the map (a map defect can favour a ghost by that much). When one hypothesis is left,
+it wins. Until then the frame is `searching`, the reported pose is the most probable hypothesis and the
+covariance that of the whole mixture (weights exp(-excess)).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -41,8 +41,8 @@ from lanebench.registration.field import FieldFit, FieldRegistration, Observable
 if TYPE_CHECKING:
     from lanebench.localizers.robust import RobustLocalizer
 
-# Frames whose evidence is averaged (the current view): the per-frame noise of a difference needs two degrees of
-# freedom per rival about its mean, and the first frame alone only selected the hypotheses
+# Frames whose evidence is averaged (the current view), and the fewest before any hypothesis is pruned: two
+# frame-to-frame steps per rival to measure the noise by, and the first frame alone only selected the hypotheses
 WINDOW = 3
 MAD_TO_STD = 1.4826  # a normal's standard deviation per median absolute deviation
 
@@ -53,7 +53,7 @@ class Track:
 
     pose: np.ndarray
     cov: np.ndarray
-    cost: float  # this frame's negative log posterior, on the whole cloud
+    cost: float  # this frame's negative log posterior, on the points no hypothesis puts in an unknown region
     motion: MotionModel
     mount: MountFilter  # its own camera pitch / roll filter: the mount it sees depends on where it puts the points
     fit: FieldFit
@@ -105,6 +105,16 @@ class HypothesisSet:
     def field(self) -> FieldRegistration:
         """The tracker's own field registration: every hypothesis registers the cloud the tracker would."""
         return self.loc.field
+
+    @cached_property
+    def defect_cost(self) -> float:
+        """What one dash of paint missing from the map (worn, lost to glare or to the map's cleaning) costs a
+        true pose: its points, all outliers. A rival that fits better by less may owe it to such a defect (a
+        ghost one straight's dash-run away fit 10 units better than the truth, 5 % more of its points inliers)."""
+        st = self.loc.lanemap.stats
+        length = st.dash_length if st.dash_length is not None else self.loc.lane_width
+        n = round(length * st.marking_width / self.loc.cell**2)
+        return self.field.cost(np.zeros(n), np.zeros(n, bool))
 
     def _known(self, pts: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Mask of the frame's points this pose does not put in unknown map regions."""
@@ -234,11 +244,12 @@ class HypothesisSet:
 
     def _prune(self) -> None:
         """Drop every hypothesis whose cost above the leader (the least excess), averaged over the last WINDOW
-        frames, passes the margin: the innovation test's normal quantile times the measured noise of such a
-        mean (the rivals' per-frame scatter about their own means, pooled: the median absolute deviation), and
-        at least the log-odds of that probability. The current view, not the sum over frames: consecutive
-        frames see the same paint, so they are not independent evidence; and a view that has renewed since the
-        search brings the new paint's evidence in full."""
+        frames, passes the margin: the innovation test's normal quantile times the measured noise of one frame's
+        difference (the rivals' frame-to-frame changes since the search, pooled: their median absolute deviation,
+        over sqrt 2), at least the log-odds of that probability and the cost of a map defect. The current view,
+        not the sum over frames: consecutive frames see the same paint, so they are not independent evidence;
+        and a view that has renewed since the search brings the new paint's evidence in full. Not divided by
+        sqrt(WINDOW) for the same reason."""
         if len(self.tracks) == 1 or len(self.tracks[0].above) < WINDOW:
             return
         above = np.array([t.above for t in self.tracks])  # every track lives since the same search
@@ -247,7 +258,7 @@ class HypothesisSet:
         steps = np.diff(np.delete(diff, lead, axis=0), axis=1)  # frame-to-frame changes of the rivals' differences
         noise = MAD_TO_STD * float(np.median(np.abs(steps))) / np.sqrt(2.0)
         p = self.probability
-        margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))))
+        margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))), self.defect_cost)
         keep = diff[:, -WINDOW:].mean(axis=1) <= margin
         self.tracks = [t for t, k in zip(self.tracks, keep, strict=True) if k]
 
