@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.stats import norm
 
+from lanebench.features.segment import grid_downsample
 from lanebench.geometry import transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
@@ -115,6 +116,39 @@ class HypothesisSet:
         length = st.dash_length if st.dash_length is not None else self.loc.lane_width
         n = round(length * st.marking_width / self.loc.cell**2)
         return self.field.cost(np.zeros(n), np.zeros(n, bool))
+
+    @cached_property
+    def map_cloud(self) -> tuple[np.ndarray, np.ndarray]:
+        """The map's own marking points and classes (world), thinned as the tracker thins its cloud."""
+        lm = self.loc.lanemap
+        rows, cols = np.nonzero(lm.classes >= 0)
+        return grid_downsample(lm.info.pixel_to_world(cols, rows), lm.classes[rows, cols], self.loc.cell)
+
+    def _view(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The map's marking points the camera would see from `pose`, in the vehicle frame, with their classes."""
+        spec = self.loc.extractor.bev.spec
+        world, cls = self.map_cloud
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        local = (world - pose[:2]) @ np.array([[c, -s], [s, c]])
+        inside = (local[:, 0] >= spec.x_min) & (local[:, 0] <= spec.x_max)
+        inside &= (local[:, 1] >= spec.y_min) & (local[:, 1] <= spec.y_max)
+        return local[inside], cls[inside]
+
+    def _tells_apart(self, a: np.ndarray, b: np.ndarray, margin: float) -> bool:
+        """Whether the map itself tells poses `a` and `b` apart over the camera's view: each pose's own paint, put
+        at the other, costs more than `margin` there. Where one view's paint fits at the other (the rectangle
+        turned by 180 degrees, a dash-run along a straight), a difference in the camera's evidence can come from
+        noise or from paint missing in the map at the truth (the field scores camera points only, so a pose whose
+        map holds more paint is favoured: a mirror fit 16 units better than the truth), so it decides nothing."""
+        for src, dst in ((a, b), (b, a)):
+            pts, cls = self._view(src)
+            keep = self._known(pts, dst)
+            pts, cls = pts[keep], cls[keep]
+            e, inlier, _ = self.field.residuals(pts, cls, np.r_[dst, 0.0, 0.0], jacobian=False)
+            e0, inlier0, _ = self.field.residuals(pts, cls, np.r_[src, 0.0, 0.0], jacobian=False)
+            if self.field.cost(e, inlier) - self.field.cost(e0, inlier0) <= margin:
+                return False
+        return True
 
     def _known(self, pts: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Mask of the frame's points this pose does not put in unknown map regions."""
@@ -259,8 +293,11 @@ class HypothesisSet:
         noise = MAD_TO_STD * float(np.median(np.abs(steps))) / np.sqrt(2.0)
         p = self.probability
         margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))), self.defect_cost)
-        keep = diff[:, -WINDOW:].mean(axis=1) <= margin
-        self.tracks = [t for t, k in zip(self.tracks, keep, strict=True) if k]
+        worse = diff[:, -WINDOW:].mean(axis=1) > margin
+        leader = self.tracks[lead].pose
+        self.tracks = [
+            t for t, w in zip(self.tracks, worse, strict=True) if not (w and self._tells_apart(leader, t.pose, margin))
+        ]
 
     def _weights(self) -> np.ndarray:
         excess = np.array([t.excess for t in self.tracks])
