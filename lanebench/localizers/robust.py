@@ -310,11 +310,15 @@ class RobustLocalizer:
         # or under half the fit fraction of the last frame graded ok: consecutive frames share most of their
         # view, so a right pose cannot lose half its fitting points that fast (a kidnap: 1.0 to 0.35 in one frame,
         # the prior holding the old pose; the trefoil's clutter keeps two thirds of it)
+        # That last one searches at once: it has no false alarms to wait out (none in the tracker's laps), and a
+        # frame later the widened prior has re-locked on a look-alike next to the old pose.
         fit = best.inlier_fraction
-        contradicts = innovation > self._innovation_limit or fit < 0.5 * max(s.min_fit_fraction, self._fit_ok)
+        halved = fit < 0.5 * self._fit_ok
+        contradicts = innovation > self._innovation_limit or fit < 0.5 * s.min_fit_fraction or halved
         if status != "lost":
             self._fit_ok = fit
-        self._watch(status == "lost" and contradicts, float(np.hypot(*(best.pose[:2] - origin))))
+        lost = status == "lost"
+        self._watch(lost and contradicts, float(np.hypot(*(best.pose[:2] - origin))), at_once=lost and halved)
         return Estimate(frame.index, best.pose, predicted, status, reported, numbers, view, time.perf_counter() - t0)
 
     def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
@@ -341,16 +345,16 @@ class RobustLocalizer:
         spec = self.extractor.bev.spec
         return 0.5 * (spec.x_min + spec.x_max)
 
-    def _watch(self, lost: bool, step: float) -> None:
+    def _watch(self, lost: bool, step: float, at_once: bool = False) -> None:
         """Count lost frames (`lost`: this one is); after LOST_FRAMES within one view length of driving (`step`:
-        metres since the last frame; a tracker that keeps slipping back to `ok` on a wrong pose is caught too), search a window
-        around the dead-reckoned pose (its 3-sigma spread, at least the camera's view; the heading as far as
-        that moves the farthest point) and the whole map."""
+        metres since the last frame; a tracker that keeps slipping back to `ok` on a wrong pose is caught too), or
+        at once (`at_once`), search a window around the dead-reckoned pose (its 3-sigma spread, at least the
+        camera's view; the heading as far as that moves the farthest point) and the whole map."""
         spec = self.extractor.bev.spec
         self._odometer += step
         recent = [d for d in self._lost_at if self._odometer - d <= spec.x_max - spec.x_min]
         self._lost_at = [*recent, self._odometer] if lost else recent
-        if not (self.settings.recovery and len(self._lost_at) >= LOST_FRAMES):
+        if not (self.settings.recovery and (len(self._lost_at) >= LOST_FRAMES or at_once)):
             return
         radius = max(3.0 * float(np.sqrt(np.linalg.eigvalsh(self._cov[:2, :2])[-1])), spec.x_max - spec.x_min)
         radius_yaw = max(3.0 * float(np.sqrt(self._cov[2, 2])), radius / self.global_search.max_range)
