@@ -23,7 +23,7 @@ def drive(truth_deg: np.ndarray, rng: np.random.Generator) -> MountFilter:
         cov = np.zeros((5, 5))
         cov[3:, 3:] = np.diag(post_var)
         fit = FieldFit(np.r_[0.0, 0.0, 0.0, post], np.zeros((5, 5)), cov, 0.0, 1.0, 0.01, 100, 5)
-        f.update(mean, var, fit, every)
+        f.update(mean, var, fit, every, every)
     return f
 
 

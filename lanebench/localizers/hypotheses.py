@@ -1,25 +1,24 @@
-"""Several pose hypotheses tracked at once, until one explains the drive far better than all the others.
+"""Several pose hypotheses tracked at once, until the drive leaves only one that explains the view.
 
 A lane map is ambiguous: a straight looks like every other straight, an arc like the rest of its arc,
 the dashes repeat every period. So a global (or widened local) search returns many hypotheses, and each
-is kept alive as a robust-tracker state: propagated with the same motion model (odometry, or constant
-velocity seeded by the floor texture's motion), registered on the likelihood field under its own
-motion prior, its points in unknown map regions skipped at its own pose. Its evidence is the frame's
-negative log posterior (field cost + prior cost: the prior cost is what punishes a hypothesis whose
-motion disagrees with its view) above the best hypothesis's, summed over frames, each scaled by the
-share of the camera's view that is new since the last frame: consecutive frames see the same paint,
-clutter and map defects again, so one view counts once, however many frames see it (the first frame
-has already selected the hypotheses, within the search's margin). One frame alone can mislead by more
-than the margin: a box or a worn dash in view can make a wrong pose fit better than the true one. A
-hypothesis dies when its markings stop fitting (the health monitor's fit fraction) or when its summed
-excess passes the search's margin: the log-odds of the innovation test's probability plus what a
-quarter marking width of misplacement costs every point (closer than that, the map's paint cannot tell
-two poses apart). Once the car has driven one view length since the search (the view has renewed), a
-hypothesis dominates when it is the only one left. (A posterior-probability test at the innovation test's
-0.999, a log-ratio of 6.9, is not enough: on the kidney, a mirrored pose in the other lane, driving the
-other way, kept fitting about 6 units per view better than the truth and would have won.) Until then
-the frame is `searching`, the reported pose is the most probable hypothesis and the covariance that of the whole
-mixture (weights exp(-excess)).
+is kept alive as a robust-tracker state of its own: its own motion model (odometry, or constant velocity
+seeded by the floor texture's motion) and its own camera pitch / roll filter (the mount a view shows
+depends on where the hypothesis puts it; one shared, never-updated filter let a correct hypothesis drift
+5 cm in 15 frames), registered on the tracker's likelihood field under its own motion prior, its points in
+unknown map regions skipped at its own pose. Its evidence is the frame's negative log posterior (field
+cost + prior cost: the prior cost is what punishes a hypothesis whose motion disagrees with its view),
+computed for every hypothesis on the same points: those that no hypothesis puts in an unknown region (a
+pose that hides its misfits in glare otherwise looks better than the truth). Per frame each hypothesis
+keeps its cost above the frame's best. A hypothesis dies when its markings stop fitting (the health
+monitor's fit fraction) or when its cost above the leader, averaged over the last WINDOW frames (the
+current view: consecutive frames see the same paint, so they are not independent evidence, and frames
+added do not make a ghost less likely), passes the margin: the innovation test's normal quantile times
+the measured frame-to-frame noise of such a difference, and at least the log-odds of the innovation
+test's probability (two exact ghosts differ by little, with little noise) and the cost of one dash missing
+from the map (a map defect can favour a ghost by that much). When one hypothesis is left,
+it wins. Until then the frame is `searching`, the reported pose is the most probable hypothesis and the
+covariance that of the whole mixture (weights exp(-excess)).
 """
 
 from __future__ import annotations
@@ -30,27 +29,62 @@ from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.stats import norm
 
+from lanebench.features.segment import grid_downsample
 from lanebench.geometry import transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
 from lanebench.localizers.motion import Motion, MotionModel, propagate
-from lanebench.registration.field import FieldFit, FieldRegistration
+from lanebench.localizers.mount import MountFilter
+from lanebench.registration.field import FieldFit, FieldRegistration, ObservableMount, Prior
 
 if TYPE_CHECKING:
     from lanebench.localizers.robust import RobustLocalizer
 
+# Frames whose evidence is averaged (the current view), and the fewest before any hypothesis is pruned: two
+# frame-to-frame steps per rival to measure the noise by, and the first frame alone only selected the hypotheses
+WINDOW = 3
+MAD_TO_STD = 1.4826  # a normal's standard deviation per median absolute deviation
+
 
 @dataclass
 class Track:
-    """One hypothesis: a robust-tracker state with its accumulated log-weight."""
+    """One hypothesis: a robust-tracker state with the history of its evidence against the others."""
 
     pose: np.ndarray
     cov: np.ndarray
-    cost: float  # this frame's negative log posterior
+    cost: float  # this frame's negative log posterior, on the points no hypothesis puts in an unknown region
     motion: MotionModel
+    mount: MountFilter  # its own camera pitch / roll filter: the mount it sees depends on where it puts the points
     fit: FieldFit
-    excess: float = 0.0  # summed cost above the best hypothesis (the negative log-likelihood ratio)
+    above: list[float] = field(default_factory=list)  # per frame since the search: cost above that frame's best
+
+    @property
+    def excess(self) -> float:
+        """Mean cost above the frame's best over the last WINDOW frames: the log-likelihood ratio of the current view."""
+        return float(np.mean(self.above[-WINDOW:])) if self.above else 0.0
+
+
+@dataclass(frozen=True)
+class Fit:
+    """One hypothesis's registration on a frame: the fit, the points it used, its prior cost."""
+
+    fit: FieldFit
+    known: np.ndarray  # (N,) bool: the frame's points this pose does not put in unknown map regions
+    prior: Prior
+    seen: ObservableMount | None  # the mount directions the cloud pinned
+
+    @property
+    def prior_cost(self) -> float:
+        dz = self.fit.state - self.prior.mean
+        dz[2] = float(wrap_angle(dz[2]))
+        return 0.5 * float(dz @ self.prior.information @ dz)
+
+    def update_mount(self, mount: MountFilter) -> None:
+        """Carry the fit's pitch / roll into a hypothesis's mount filter (as the tracker does with its own; its spread
+        stays the first guess: the tracker learns it again once a hypothesis wins)."""
+        mount.update(self.prior.mean[3:], 1.0 / np.diag(self.prior.information)[3:], self.fit, self.seen)
 
 
 @dataclass
@@ -62,7 +96,6 @@ class HypothesisSet:
     window: SearchWindow | None = None  # None: the whole map
     tracks: list[Track] = field(default_factory=list)
     searches: int = 0
-    driven: float = 0.0  # metres since the search (the hypotheses' median step)
     search_time_s: float = 0.0
     _previous_bev: np.ndarray | None = None
 
@@ -70,49 +103,117 @@ class HypothesisSet:
     def probability(self) -> float:
         return self.loc.probability
 
-    @cached_property
+    @property
     def field(self) -> FieldRegistration:
-        """The tracker's field registration on the thinned cloud: every point is its own measurement."""
-        f = self.loc.field
-        return replace(f, settings=replace(f.settings, correlation=self.search.model.correlation))
+        """The tracker's own field registration: every hypothesis registers the cloud the tracker would."""
+        return self.loc.field
 
-    def _points(self, pts: np.ndarray, cls: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The frame's points minus those this pose puts in unknown map regions."""
+    @cached_property
+    def defect_cost(self) -> float:
+        """What one dash of paint missing from the map (worn, lost to glare or to the map's cleaning) costs a
+        true pose: its points, all outliers. A rival that fits better by less may owe it to such a defect (a
+        ghost one straight's dash-run away fit 10 units better than the truth, 5 % more of its points inliers)."""
+        st = self.loc.lanemap.stats
+        length = st.dash_length if st.dash_length is not None else self.loc.lane_width
+        n = round(length * st.marking_width / self.loc.cell**2)
+        return self.field.cost(np.zeros(n), np.zeros(n, bool))
+
+    @cached_property
+    def map_cloud(self) -> tuple[np.ndarray, np.ndarray]:
+        """The map's own marking points and classes (world), thinned as the tracker thins its cloud."""
+        lm = self.loc.lanemap
+        rows, cols = np.nonzero(lm.classes >= 0)
+        return grid_downsample(lm.info.pixel_to_world(cols, rows), lm.classes[rows, cols], self.loc.cell)
+
+    def _view(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The map's marking points the camera would see from `pose`, in the vehicle frame, with their classes."""
+        spec = self.loc.extractor.bev.spec
+        world, cls = self.map_cloud
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        local = (world - pose[:2]) @ np.array([[c, -s], [s, c]])
+        inside = (local[:, 0] >= spec.x_min) & (local[:, 0] <= spec.x_max)
+        inside &= (local[:, 1] >= spec.y_min) & (local[:, 1] <= spec.y_max)
+        return local[inside], cls[inside]
+
+    def _tells_apart(self, a: np.ndarray, b: np.ndarray, margin: float) -> bool:
+        """Whether the map itself tells poses `a` and `b` apart over the camera's view: each pose's own paint, put
+        at the other, costs more than `margin` there. Where one view's paint fits at the other (the rectangle
+        turned by 180 degrees, a dash-run along a straight), a difference in the camera's evidence can come from
+        noise or from paint missing in the map at the truth (the field scores camera points only, so a pose whose
+        map holds more paint is favoured: a mirror fit 16 units better than the truth), so it decides nothing."""
+        for src, dst in ((a, b), (b, a)):
+            pts, cls = self._view(src)
+            keep = self._known(pts, dst)
+            pts, cls = pts[keep], cls[keep]
+            e, inlier, _ = self.field.residuals(pts, cls, np.r_[dst, 0.0, 0.0], jacobian=False)
+            e0, inlier0, _ = self.field.residuals(pts, cls, np.r_[src, 0.0, 0.0], jacobian=False)
+            if self.field.cost(e, inlier) - self.field.cost(e0, inlier0) <= margin:
+                return False
+        return True
+
+    def _known(self, pts: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """Mask of the frame's points this pose does not put in unknown map regions."""
         loc = self.loc
         if not (loc.settings.skip_unknown and loc.unknown is not None):
-            return pts, cls
-        out = loc.unknown.covers(transform_points(pose, pts))
-        return pts[~out], cls[~out]
+            return np.ones(len(pts), bool)
+        return ~loc.unknown.covers(transform_points(pose, pts))
 
-    def _fit(self, pts: np.ndarray, cls: np.ndarray, pose: np.ndarray, prior_cov: np.ndarray | None, dt: float) -> FieldFit:
+    def _fit(
+        self,
+        pts: np.ndarray,
+        cls: np.ndarray,
+        pose: np.ndarray,
+        prior_cov: np.ndarray | None,
+        dt: float,
+        mount: MountFilter | None = None,
+    ) -> Fit:
+        """The registration from `pose` (under the prediction `prior_cov` and the hypothesis's `mount`, or, with
+        None, registration alone) on the points it does not put in unknown map regions."""
         loc = self.loc
-        p, c = self._points(pts, cls, pose)
-        prior = loc.registration_prior(pose) if prior_cov is None else loc._prior(pose, prior_cov, dt)
+        known = self._known(pts, pose)
+        p, c = pts[known], cls[known]
+        prior = loc.registration_prior(pose) if prior_cov is None else loc._prior(pose, prior_cov, dt, mount)
         state = np.r_[pose, prior.mean[3:]]
         seen = loc.observable_mount(p, c, state) if loc.field.estimate_mount else None  # the mount belongs to the image
         free = seen is not None and seen.any
-        return self.field.fit(p, c, state, prior, free_mount=free, observable=seen if free else None)
+        fit = self.field.fit(p, c, state, prior, free_mount=free, observable=seen if free else None)
+        return Fit(fit, known, prior, seen)
+
+    def _score(self, fits: list[Fit], pts: np.ndarray, cls: np.ndarray) -> list[float]:
+        """Each fit's negative log posterior on the same points: those no hypothesis puts in an unknown map region
+        (the search counts such points as fitting, so it picks poses that hide their misfits in glare; skipped
+        in one hypothesis's cost only, they made such a pose look better than the truth)."""
+        common = np.logical_and.reduce([f.known for f in fits])
+        p, c = pts[common], cls[common]
+        return [self.field.cost(*self.field.residuals(p, c, f.fit.state, jacobian=False)[:2]) + f.prior_cost for f in fits]
 
     def _start(self, pts: np.ndarray, cls: np.ndarray, timestamp: float) -> None:
-        """Search this frame's thinned cloud, in the window (if any) and on the whole map, and seed the tracks.
+        """Search this frame's cloud (thinned as the search scores it), in the window (if any) and on the whole map,
+        and seed the tracks.
         The window's hypotheses are searched apart so that the whole map's limit never crowds them out; the
         whole map is always searched too, since a window can hold a wrong pose that fits alone (a kidnap)."""
         loc = self.loc
-        margin = self.search.margin(len(pts), self.probability)
-        tracks = []
+        thin, thin_cls = self.search.thin(pts, cls)
+        margin = self.search.margin(len(thin), self.probability)
+        fits = []
         for window in [self.window, None] if self.window is not None else [None]:
             t0 = time.perf_counter()
-            hits = self.search.search(pts, cls, margin, loc.settings.max_hypotheses, window)
+            hits = self.search.search(thin, thin_cls, margin, loc.settings.max_hypotheses, window)
             self.search_time_s += time.perf_counter() - t0
             self.searches += 1
-            for pose in hits.poses:
-                fit = self._fit(pts, cls, pose, None, 0.0)
-                if fit.inlier_fraction < loc.settings.min_fit_fraction:
-                    continue
-                motion = MotionModel(loc.motion.kind, loc.settings.odometry_noise, loc.settings.velocity_noise)
-                motion.reset()
-                motion.observe(timestamp, fit.pose, fit.covariance[:3, :3])
-                tracks.append(Track(fit.pose, fit.covariance[:3, :3], fit.cost, motion, fit))
+            fits += [
+                f
+                for f in (self._fit(pts, cls, pose, None, 0.0) for pose in hits.poses)
+                if f.fit.inlier_fraction >= loc.settings.min_fit_fraction
+            ]
+        tracks = []
+        for f, cost in zip(fits, self._score(fits, pts, cls) if fits else [], strict=True):
+            motion = MotionModel(loc.motion.kind, loc.settings.odometry_noise, loc.settings.velocity_noise)
+            motion.reset()
+            motion.observe(timestamp, f.fit.pose, f.fit.covariance[:3, :3])
+            mount = replace(loc.mount_filter)  # a fresh filter: at the calibration, with its spread
+            f.update_mount(mount)
+            tracks.append(Track(f.fit.pose, f.fit.covariance[:3, :3], cost, motion, mount, f.fit))
         self.window = None
         self.tracks = self._merge(tracks)
 
@@ -143,45 +244,61 @@ class HypothesisSet:
         feats = frame.features
         if feats is None:
             return self._report(frame, np.zeros((0, 2)), "unreadable", t0), None
-        pts, cls = self.search.thin(*loc.measurement(feats, None)[:2])  # one point per marking width, as searched
+        pts, cls = loc.measurement(feats, None)[:2]
         if len(pts) < loc.settings.min_source_points:
             self._previous_bev = feats.bev
             return self._report(frame, pts, "searching", t0), None
-        spec = loc.extractor.bev.spec
-        view = spec.x_max - spec.x_min
         if not self.tracks:
             self._start(pts, cls, frame.timestamp)
-            self.driven = 0.0
         else:
             step_bev = None
             if self._previous_bev is not None and loc.motion.resolve(frame.odometry_step is not None) == Motion.CONSTANT_VELOCITY:
                 step_bev, _ = loc.bev_motion.step(self._previous_bev, feats.bev, 0.0)
-            alive, steps = [], []
+            alive, fits = [], []
             for t in self.tracks:
-                predicted, cov_pred = self._predict(t, frame, step_bev, dt)
-                fit = self._fit(pts, cls, predicted, cov_pred, dt)
-                if fit.inlier_fraction < loc.settings.min_fit_fraction:
-                    continue
-                steps.append(float(np.hypot(*(fit.pose[:2] - t.pose[:2]))))
-                share = min(1.0, steps[-1] / view)
-                t.pose, t.cov, t.fit, t.cost = fit.pose, fit.covariance[:3, :3], fit, fit.cost
-                t.excess += share * fit.cost  # the best's share is taken off below (only differences matter)
-                t.motion.observe(frame.timestamp, fit.pose, fit.covariance[:3, :3])
-                alive.append(t)
+                f = self._fit(pts, cls, *self._predict(t, frame, step_bev, dt), dt, t.mount)
+                if f.fit.inlier_fraction >= loc.settings.min_fit_fraction:
+                    alive.append(t)
+                    fits.append(f)
+            for t, f, cost in zip(alive, fits, self._score(fits, pts, cls) if fits else [], strict=True):
+                t.pose, t.cov, t.fit, t.cost = f.fit.pose, f.fit.covariance[:3, :3], f.fit, cost
+                t.motion.observe(frame.timestamp, f.fit.pose, f.fit.covariance[:3, :3])
+                f.update_mount(t.mount)
             self.tracks = self._merge(alive)
-            self.driven += float(np.median(steps)) if steps else 0.0
         self._previous_bev = feats.bev
         if not self.tracks:  # nothing fits: search the whole map again on the next frame
             self.window = None
             return self._report(frame, pts, "searching", t0), None
-        margin = self.search.margin(len(pts), self.probability)
-        least = min(t.excess for t in self.tracks)
+        best = min(t.cost for t in self.tracks)
         for t in self.tracks:
-            t.excess -= least
-        self.tracks = [t for t in self.tracks if t.excess <= margin]
-        if self.driven >= view and len(self.tracks) == 1:
+            t.above.append(t.cost - best)
+        self._prune()
+        if len(self.tracks) == 1 and len(self.tracks[0].above) >= WINDOW:
             return self._report(frame, pts, "resolved", t0), self.tracks[0]
         return self._report(frame, pts, "searching", t0), None
+
+    def _prune(self) -> None:
+        """Drop every hypothesis whose cost above the leader (the least excess), averaged over the last WINDOW
+        frames, passes the margin: the innovation test's normal quantile times the measured noise of one frame's
+        difference (the rivals' frame-to-frame changes since the search, pooled: their median absolute deviation,
+        over sqrt 2), at least the log-odds of that probability and the cost of a map defect. The current view,
+        not the sum over frames: consecutive frames see the same paint, so they are not independent evidence;
+        and a view that has renewed since the search brings the new paint's evidence in full. Not divided by
+        sqrt(WINDOW) for the same reason."""
+        if len(self.tracks) == 1 or len(self.tracks[0].above) < WINDOW:
+            return
+        above = np.array([t.above for t in self.tracks])  # every track lives since the same search
+        lead = int(np.argmin(above[:, -WINDOW:].mean(axis=1)))
+        diff = above - above[lead]
+        steps = np.diff(np.delete(diff, lead, axis=0), axis=1)  # frame-to-frame changes of the rivals' differences
+        noise = MAD_TO_STD * float(np.median(np.abs(steps))) / np.sqrt(2.0)
+        p = self.probability
+        margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))), self.defect_cost)
+        worse = diff[:, -WINDOW:].mean(axis=1) > margin
+        leader = self.tracks[lead].pose
+        self.tracks = [
+            t for t, w in zip(self.tracks, worse, strict=True) if not (w and self._tells_apart(leader, t.pose, margin))
+        ]
 
     def _weights(self) -> np.ndarray:
         excess = np.array([t.excess for t in self.tracks])

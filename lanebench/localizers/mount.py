@@ -105,15 +105,14 @@ class MountFilter:
         pinned: ObservableMount | None = None,
     ) -> None:
         """Take a fit's mount in the directions it freed (`seen`); the others keep the prior's spread. The
-        measured spread learns from the directions the frame pinned by itself (`pinned`, default `seen`):
-        where the frame cannot tell the mount from the pose (a single arc), the fit's mount is the prior's
-        and the data's small biases, not a measurement of the wobble."""
+        measured spread learns from the directions the frame pinned by itself (`pinned`; None: nothing, e.g. a
+        search's hypothesis): where the frame cannot tell the mount from the pose (a single arc), the fit's
+        mount is the prior's and the data's small biases, not a measurement of the wobble."""
         if fit is None or seen is None or not seen.any:
             self.mean, self.var = prior_mean.copy(), prior_var.copy()
         else:
             held = np.eye(2) - seen.basis @ seen.basis.T
             self.mean, self.var = fit.mount, np.diag(fit.covariance[3:, 3:] + held @ np.diag(prior_var) @ held).copy()
-        pinned = seen if pinned is None else pinned
         self._time += self._dt
         if fit is not None and pinned is not None and pinned.any:
             self._learn(prior_mean, prior_var, fit, np.sum(pinned.basis**2, axis=1))
@@ -158,5 +157,5 @@ class MountEstimator:
         if seen is not None and seen.any:
             prior = Prior.of(state, self.weak_pose_information, var)
             fit = self.field.fit(few, cls, state, prior, free_mount=True, observable=seen)
-        self.filter.update(mean, var, fit, seen)
+        self.filter.update(mean, var, fit, seen, seen)
         return self.field.mount.apply(points, self.filter.mean), self.filter.mean.copy()

@@ -171,6 +171,7 @@ class RobustLocalizer:
         self.search: HypothesisSet | None = None if pose is not None else HypothesisSet(self, self.global_search)
         self._lost_at: list[float] = []  # odometer readings (metres driven) of recent lost frames
         self._odometer = 0.0
+        self._fit_ok = 0.0  # fit fraction of the last frame graded ok / degenerate (none yet)
         self.recoveries = 0
         pose = np.zeros(3) if pose is None else pose
         self._pose = np.asarray(pose, dtype=np.float64).copy()
@@ -196,8 +197,9 @@ class RobustLocalizer:
             pts, cls = pts[~out], cls[~out]
         return pts, cls, skipped
 
-    def _prior(self, predicted: np.ndarray, cov: np.ndarray, dt: float) -> Prior:
-        mean_m, var_m = self.mount_filter.prior(dt)
+    def _prior(self, predicted: np.ndarray, cov: np.ndarray, dt: float, mount: MountFilter | None = None) -> Prior:
+        """The registration's prior: the prediction and the mount filter's (`mount`: a hypothesis's own)."""
+        mean_m, var_m = (self.mount_filter if mount is None else mount).prior(dt)
         pose_information = np.linalg.inv(cov) if self.settings.fusion else self._weak_pose_information()
         return Prior.of(np.r_[predicted, mean_m], pose_information, var_m)
 
@@ -298,10 +300,20 @@ class RobustLocalizer:
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
         # a lost frame calls for a search only when its evidence contradicts the prediction: a correction the
-        # prediction's covariance calls impossible, or under half the fit fraction a frame needs (clutter that
-        # hides half the markings leaves a tracker that agrees with its prediction: the unseen trefoil's lap end)
-        contradicts = innovation > self._innovation_limit or best.inlier_fraction < 0.5 * s.min_fit_fraction
-        self._watch(status == "lost" and contradicts, float(np.hypot(*(best.pose[:2] - origin))))
+        # prediction's covariance calls impossible, under half the fit fraction a frame needs (clutter that
+        # hides half the markings leaves a tracker that agrees with its prediction: the unseen trefoil's lap end),
+        # or under half the fit fraction of the last frame graded ok: consecutive frames share most of their
+        # view, so a right pose cannot lose half its fitting points that fast (a kidnap: 1.0 to 0.35 in one frame,
+        # the prior holding the old pose; the trefoil's clutter keeps two thirds of it)
+        # That last one searches at once: it has no false alarms to wait out (none in the tracker's laps), and a
+        # frame later the widened prior has re-locked on a look-alike next to the old pose.
+        fit = best.inlier_fraction
+        halved = fit < 0.5 * self._fit_ok
+        contradicts = innovation > self._innovation_limit or fit < 0.5 * s.min_fit_fraction or halved
+        if status != "lost":
+            self._fit_ok = fit
+        lost = status == "lost"
+        self._watch(lost and contradicts, float(np.hypot(*(best.pose[:2] - origin))), at_once=lost and halved)
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
     def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
@@ -333,16 +345,16 @@ class RobustLocalizer:
         spec = self.extractor.bev.spec
         return 0.5 * (spec.x_min + spec.x_max)
 
-    def _watch(self, lost: bool, step: float) -> None:
+    def _watch(self, lost: bool, step: float, at_once: bool = False) -> None:
         """Count lost frames (`lost`: this one is); after LOST_FRAMES within one view length of driving (`step`:
-        metres since the last frame; a tracker that keeps slipping back to `ok` on a wrong pose is caught too), search a window
-        around the dead-reckoned pose (its 3-sigma spread, at least the camera's view; the heading as far as
-        that moves the farthest point) and the whole map."""
+        metres since the last frame; a tracker that keeps slipping back to `ok` on a wrong pose is caught too), or
+        at once (`at_once`), search a window around the dead-reckoned pose (its 3-sigma spread, at least the
+        camera's view; the heading as far as that moves the farthest point) and the whole map."""
         spec = self.extractor.bev.spec
         self._odometer += step
         recent = [d for d in self._lost_at if self._odometer - d <= spec.x_max - spec.x_min]
         self._lost_at = [*recent, self._odometer] if lost else recent
-        if not (self.settings.recovery and len(self._lost_at) >= LOST_FRAMES):
+        if not (self.settings.recovery and (len(self._lost_at) >= LOST_FRAMES or at_once)):
             return
         radius = max(3.0 * float(np.sqrt(np.linalg.eigvalsh(self._cov[:2, :2])[-1])), spec.x_max - spec.x_min)
         radius_yaw = max(3.0 * float(np.sqrt(self._cov[2, 2])), radius / self.global_search.max_range)
@@ -361,9 +373,11 @@ class RobustLocalizer:
             self._pose = est.pose.copy()
             return est
         self._pose, self._cov, self.motion, self._first = winner.pose.copy(), winner.cov.copy(), winner.motion, False
+        self.mount_filter = winner.mount
         self._previous_bev = frame.features.bev
         lever = float(np.sqrt(np.mean(np.sum(est.view.source_vehicle**2, axis=1))))
         est.status, _ = self._health(winner.fit, winner.cov, 0.0, lever)
+        self._fit_ok = winner.fit.inlier_fraction if est.status != "lost" else 0.0
         est.covariance = winner.cov.copy()
         est.numbers.update(covariance_columns(winner.cov))
         self.search = None
