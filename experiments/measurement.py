@@ -106,7 +106,7 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
                     pinned = loc.field.observable_mount(pts, cls, fit.state, weak)
                 elapsed.append(time.perf_counter() - t0)
             if directions == "filtered":
-                loc.mount_filter.update(prior.mean[3:], 1.0 / np.diag(prior.information)[3:], fit, seen, pinned)
+                loc.mount_filter.update_from(prior, fit, seen, pinned)
             times[name].append(float(np.median(elapsed)))
             poses[name].append(fit.pose)
             pitch_err[name].append(abs(np.degrees(fit.mount[0]) - truth_mount.pitch_offset_deg[i]))

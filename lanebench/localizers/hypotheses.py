@@ -84,7 +84,7 @@ class Fit:
     def update_mount(self, mount: MountFilter) -> None:
         """Carry the fit's pitch / roll into a hypothesis's mount filter (as the tracker does with its own; its spread
         stays the first guess: the tracker learns it again once a hypothesis wins)."""
-        mount.update(self.prior.mean[3:], 1.0 / np.diag(self.prior.information)[3:], self.fit, self.seen)
+        mount.update_from(self.prior, self.fit, self.seen, None)
 
 
 @dataclass

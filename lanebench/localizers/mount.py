@@ -47,9 +47,9 @@ class MountFilter:
     not assumed: the configured `sigma` and `rate` are first guesses worth `prior_s` seconds of frames,
     and every frame that pins the mount by itself adds its own reading of the offset. Over the last
     `horizon_s` seconds, the readings' robust second moment is the spread and that of their frame-to-frame
-    change the rate. A camera that does not wobble ends with a tight
-    prior, so that a frame which cannot tell the mount from the pose (a bend) cannot trade one for the
-    other; one that wobbles keeps a prior as wide and as quick as its wobble."""
+    change the rate. A camera that does not wobble ends with a tight prior, so that a frame which cannot
+    tell the mount from the pose (a bend) cannot trade one for the other; one that wobbles keeps a prior as
+    wide and as quick as its wobble."""
 
     sigma: float  # first guess of the calibration spread (radians)
     rate: float  # first guess of how fast the mount changes (radians per second)
@@ -68,32 +68,31 @@ class MountFilter:
         self._time = 0.0
         self._dt = 0.0
 
-    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """(times, (n, 2) readings) of the horizon."""
-        return np.array([t for t, _ in self._readings]), np.array([z for _, z in self._readings]).reshape(-1, 2)
+    def _scales(self) -> tuple[np.ndarray, np.ndarray]:
+        """(spread, walk) measured from the horizon's readings (one pass over them)."""
+        t = np.array([t for t, _ in self._readings])
+        z = np.array([z for _, z in self._readings]).reshape(-1, 2)
+        sample_s = float(np.mean(np.diff(t))) if len(t) > 1 else 0.0  # mean seconds between the readings' frames
+        spread = _measured_scale(self.sigma, self.prior_s, z, sample_s)
+        walk = _measured_scale(self.rate, self.prior_s, np.diff(z, axis=0) / np.diff(t)[:, None], sample_s)
+        return spread, walk
 
     @property
     def spread(self) -> np.ndarray:
         """(2,) measured std of the pitch and roll offsets about the calibration (radians)."""
-        t, z = self._arrays()
-        return _measured_scale(self.sigma, self.prior_s, z, self._sample_s(t))
+        return self._scales()[0]
 
     @property
     def walk(self) -> np.ndarray:
         """(2,) measured std of the pitch and roll rates (radians per second), from consecutive readings."""
-        t, z = self._arrays()
-        return _measured_scale(self.rate, self.prior_s, np.diff(z, axis=0) / np.diff(t)[:, None], self._sample_s(t))
-
-    @staticmethod
-    def _sample_s(t: np.ndarray) -> float:
-        """Mean seconds between the readings' frames."""
-        return float(np.mean(np.diff(t))) if len(t) > 1 else 0.0
+        return self._scales()[1]
 
     def prior(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(mean, variance) of this frame's mount: last estimate + random walk, pulled to the calibration."""
         self._dt = dt
-        var_walk = self.var + (self.walk * dt) ** 2
-        var = 1.0 / (1.0 / var_walk + 1.0 / self.spread**2)
+        spread, walk = self._scales()
+        var_walk = self.var + (walk * dt) ** 2
+        var = 1.0 / (1.0 / var_walk + 1.0 / spread**2)
         return var * self.mean / var_walk, var
 
     def update(
@@ -116,6 +115,12 @@ class MountFilter:
         self._time += self._dt
         if fit is not None and pinned is not None and pinned.any:
             self._learn(prior_mean, prior_var, fit, np.sum(pinned.basis**2, axis=1))
+
+    def update_from(
+        self, prior: Prior, fit: FieldFit | None, seen: ObservableMount | None, pinned: ObservableMount | None
+    ) -> None:
+        """`update` with the mount part of the registration's `prior` (mean, and variance from its information)."""
+        self.update(prior.mean[3:], 1.0 / np.diag(prior.information)[3:], fit, seen, pinned)
 
     def _learn(self, prior_mean: np.ndarray, prior_var: np.ndarray, fit: FieldFit, pinned: np.ndarray) -> None:
         """Add a frame's reading of the mount: the fit's posterior with the mount prior taken out (information

@@ -278,8 +278,9 @@ class RobustLocalizer:
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
         status, degeneracy = self._health(best, cov, innovation, lever)
         self._pose, self._cov = best.pose, cov
-        pinned = self.field.observable_mount(pts, cls, fits[0].state, self._weak_pose_information()) if seen else None
-        self.mount_filter.update(prior.mean[3:], 1.0 / np.diag(prior.information)[3:], fits[0], seen, pinned)
+        weak = self._weak_pose_information()
+        pinned = self.field.observable_mount(pts, cls, fits[0].state, weak) if seen is not None else None
+        self.mount_filter.update_from(prior, fits[0], seen, pinned)
         self.motion.observe(frame.timestamp, best.pose, cov)
         self._previous_bev = frame.features.bev
         numbers = {
