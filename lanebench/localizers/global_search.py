@@ -95,7 +95,7 @@ class LikelihoodGrids:
         return self.shape[0] + 2 * self.pad + (1 << self.depth), self.shape[1] + 2 * self.pad + (1 << self.depth)
 
     @classmethod
-    def build(
+    def of(
         cls,
         lanemap: LaneMap,
         model: GridModel,
@@ -111,7 +111,11 @@ class LikelihoodGrids:
         pixels within `road` of a marking): what a point dropped anywhere on the road is worth. (At the full gain,
         a wrong pose that puts its misfits in glare can outscore the truth by more than the margin; at the
         road's mean, a true pose with many points in glare can fall below it: GlobalSearch searches both.) With `road`, the
-        vehicle is only placed within that many metres of some marking (a car drives in a lane)."""
+        vehicle is only placed within that many metres of some marking (a car drives in a lane). Built on first
+        use and kept on the LaneMap."""
+        key = ("likelihood_grids", model, round(cell, 9), round(max_range, 6), unknown is not None, road, cautious)
+        if key in lanemap.derived:
+            return lanemap.derived[key]
         info = lanemap.info
         f = max(1, round(cell / info.resolution))
         cell = f * info.resolution
@@ -160,24 +164,9 @@ class LikelihoodGrids:
             road_levels.append(_pool(road_levels[-1], 1 << level))
         origin = np.array([info.origin[0], info.origin[1] + h * info.resolution - ny * cell])
         flat = [lv.reshape(-1) for lv in levels]
-        return cls(model, cell, origin, (ny, nx), pad, flat, vmax / QUANTA, [r > 0 for r in road_levels])
-
-    @classmethod
-    def of(
-        cls,
-        lanemap: LaneMap,
-        model: GridModel,
-        cell: float,
-        max_range: float,
-        unknown: np.ndarray | None = None,
-        road: float | None = None,
-        cautious: bool = False,
-    ) -> LikelihoodGrids:
-        """The grids of this map for this model, built on first use and kept on the LaneMap."""
-        key = ("likelihood_grids", model, round(cell, 9), round(max_range, 6), unknown is not None, road, cautious)
-        if key not in lanemap.derived:
-            lanemap.derived[key] = cls.build(lanemap, model, cell, max_range, unknown, road, cautious)
-        return lanemap.derived[key]
+        grids = cls(model, cell, origin, (ny, nx), pad, flat, vmax / QUANTA, [r > 0 for r in road_levels])
+        lanemap.derived[key] = grids
+        return grids
 
     # ------------------------------------------------------------------ scoring
 
