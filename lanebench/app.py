@@ -310,7 +310,6 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("nees_mean", "{:.2f}"),
         ("pitch_error_deg_median", "{:.3f} deg"),
         ("nn_rmse_px_median", "{:.2f} px"),
-        ("first_fix_frame", "{}"),
         ("particles_median", "{:.0f}"),
         ("injected_particles", "{}"),
         ("fps", "{:.1f}"),
