@@ -170,7 +170,7 @@ class _Components:
 
     area: np.ndarray
     perimeter: np.ndarray
-    cut: np.ndarray  # touches suppressed glare
+    cut: np.ndarray  # touches suppressed glare or the map's edge: its length is not its marking's
     sum_col: np.ndarray  # pixel column and row sums (centroids)
     sum_row: np.ndarray
     strips: list[tuple[int, int, int, np.ndarray]]  # (first row, end row, label offset, labels of its marking pixels)
@@ -187,6 +187,8 @@ class _Components:
             rr, cc = np.nonzero(mask[r0:r1])
             lab = labels[rr, cc]
             cut = np.zeros(n, bool)
+            edges = [labels[:, 0], labels[:, -1], *([labels[0]] if r0 == 0 else []), *([labels[-1]] if r1 == h else [])]
+            cut[np.concatenate(edges)] = True
             if with_glare:  # a 5x5 dilation reaches 2 rows beyond the strip
                 g0, g1 = max(r0 - 2, 0), min(r1 + 2, h)
                 near = cv2.dilate(glare[g0:g1], np.ones((5, 5), np.uint8))[r0 - g0 : r0 - g0 + r1 - r0] > 0

@@ -18,6 +18,7 @@ from lanebench.errors import ConfigError, LanebenchError, RecordingError, requir
 from lanebench.features.aerial import (
     AerialFeatures,
     AerialSettings,
+    WindowReader,
     estimate_marking_width,
     extract_aerial,
     extract_aerial_windows,
@@ -231,6 +232,16 @@ def marking_colours(cfg: DictConfig) -> tuple[str, ...]:
     return tuple(str(c) for c in classes)
 
 
+def map_windows(rec: Recording) -> WindowReader:
+    """The map read window by window: a GeoTIFF from its tiles (a large orthomosaic never sits in memory whole),
+    any other image decoded once and sliced."""
+    info = rec.map_info
+    if is_tiff(info.image):
+        return lambda r0, r1, c0, c1: read_map(info.image, (r0, c0, r1 - r0, c1 - c0))
+    bgr, valid = rec.map_layers()
+    return lambda r0, r1, c0, c1: (bgr[r0:r1, c0:c1], None if valid is None else valid[r0:r1, c0:c1])
+
+
 def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     """Validate the config against the recording and build every stage (one-line errors on bad input).
 
@@ -242,8 +253,9 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     def marking_estimate(lane_width: float) -> float:
         first, _ = resolve(cfg, RoadScale(lane_width, None, rec.map_info.resolution, rec.camera.mount.z, "", ""))
         settings = replace(to_dataclass(AerialSettings, first.extractor.aerial, "extractor.aerial"), colours=colours)
-        map_bgr, map_valid = rec.map_layers()
-        return estimate_marking_width(map_bgr, map_valid, rec.map_info, lane_width, settings)
+        key = map_key(rec.map_info, settings, lane_width, "marking width")
+        estimate = lambda: estimate_marking_width(map_windows(rec), rec.map_info, lane_width, settings)  # noqa: E731
+        return cached(cache_directory(cfg.dataset.get("cache_dir")), key, estimate)
 
     scale = road_scale(cfg, rec.lane_width, rec.map_info.resolution, rec.camera.mount.z, marking_estimate)
     cfg, derived = resolve(cfg, scale)
@@ -268,14 +280,9 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     aerial_settings = replace(to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"), colours=colours)
 
     def extract() -> AerialFeatures:
-        info = rec.map_info
-        if is_tiff(info.image):  # read window by window: a large orthomosaic never sits in memory whole
-            window = lambda r0, r1, c0, c1: read_map(info.image, (r0, c0, r1 - r0, c1 - c0))  # noqa: E731
-            aerial = extract_aerial_windows(window, info, aerial_settings)
-        else:
-            aerial = extract_aerial(rec.map_layers()[0], info, aerial_settings)  # PNG / JPEG: no valid mask
+        aerial = extract_aerial_windows(map_windows(rec), rec.map_info, aerial_settings)
         if len(aerial.points) == 0:
-            raise no_markings_error(rec.map_layers()[0], info, aerial_settings)
+            raise no_markings_error(rec.map_layers()[0], rec.map_info, aerial_settings)
         return aerial
 
     aerial = cached(cache_directory(cfg.dataset.get("cache_dir")), map_key(rec.map_info, aerial_settings), extract)

@@ -12,7 +12,7 @@ import pytest
 
 import lanebench.lanemap as lanemap_module
 from lanebench.config import compose
-from lanebench.features.aerial import AerialSettings, extract_aerial
+from lanebench.features.aerial import AerialSettings, estimate_marking_width, extract_aerial
 from lanebench.lanemap import TILE, LaneMap, LineClass, centre_ridge
 from lanebench.pipeline import build_pipeline
 from lanebench.point_grid import PointGrid
@@ -85,6 +85,44 @@ def test_tables_hold_only_the_tiles_near_paint() -> None:
     assert peak < 8 * h * w  # classes (1 byte), the input's strips and the tables: no full-size int32 or float raster
 
 
+def test_lines_cut_by_the_map_edge_do_not_move_the_solid_dashed_split() -> None:
+    """Solid lines cut short by the map's edge (a large map's border, a repeated track) have lengths anywhere between
+    a dash's and a line's: they are cut, like lines cut by glare, and do not decide where dashes end."""
+    h, w = 300, 2700
+    mask = np.zeros((h, w), np.uint8)
+    mask[20:25, 100:2600] = 255  # the longest solid line
+    mask[60:65, 100:1100] = 255  # solid lines 1000 px long
+    mask[100:105, 1300:2300] = 255
+    for c in range(100, 2500, 60):  # dashes 30 px long
+        mask[140:145, c : c + 30] = 255
+    for k, length in enumerate((45, 70, 110, 170, 260, 400, 600)):  # solid lines running off the left edge
+        mask[180 + 15 * k : 185 + 15 * k, :length] = 255
+    lm = LaneMap.build(mask, MapInfo(Path("edge.png"), RES, (0.0, 0.0), h, w))
+    assert (lm.classes[60:65, 100:1100] == LineClass.SOLID).all() and (lm.classes[100:105, 1300:2300] == LineClass.SOLID).all()
+    assert (lm.classes[140:145, 100:130] == LineClass.DASHED).all()
+    assert lm.stats.dash_length == pytest.approx(30 * RES, rel=0.25)
+
+
+def test_marking_width_from_a_sample_of_the_map_blocks(handmade_recording: Path) -> None:
+    """The width estimate reads a spread sample of a large map's blocks (close to the whole map's answer), and more
+    blocks while the sample shows no marking."""
+    rec = load_recording(handmade_recording)
+    image, settings = rec.map_image(), AerialSettings()
+
+    def window(r0: int, r1: int, c0: int, c1: int) -> tuple[np.ndarray, None]:
+        return image[r0:r1, c0:c1], None
+
+    whole = estimate_marking_width(window, rec.map_info, LANE, settings, block=max(image.shape))
+    sample = estimate_marking_width(window, rec.map_info, LANE, settings, block=64, windows=6)
+    assert sample == pytest.approx(whole, rel=0.15)
+    blank = np.full_like(image, 70)
+    blank[300:305, 600:640] = 255  # one 5 px line in a middle block, which a sample of the 2 corner blocks misses
+    only = estimate_marking_width(
+        lambda r0, r1, c0, c1: (blank[r0:r1, c0:c1], None), rec.map_info, LANE, settings, block=64, windows=2
+    )
+    assert only == pytest.approx(5 * RES, rel=0.3)
+
+
 def test_aerial_blocks_match_the_whole_image(handmade_recording: Path) -> None:
     rec = load_recording(handmade_recording)
     image, settings = rec.map_image(), AerialSettings()
@@ -133,12 +171,13 @@ def test_map_cache_hit_reuses_features(handmade_recording: Path, tmp_path: Path,
     cfg = compose(overrides)
     first = build_pipeline(cfg)
     lm = first.lanemap
-    assert len(list((tmp_path / "maps").glob("*.pkl"))) == 2  # aerial features and the LaneMap
+    assert len(list((tmp_path / "maps").glob("*.pkl"))) == 3  # the marking width, aerial features and the LaneMap
 
     def fail(*args: object, **kwargs: object) -> None:
         raise AssertionError("rebuilt instead of read from the cache")
 
-    monkeypatch.setattr(pipeline_module, "extract_aerial", fail)
+    for name in ("estimate_marking_width", "extract_aerial_windows"):
+        monkeypatch.setattr(pipeline_module, name, fail)
     monkeypatch.setattr(LaneMap, "build", fail)
     again = build_pipeline(cfg)
     assert np.array_equal(again.aerial.points, first.aerial.points)

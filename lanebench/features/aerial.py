@@ -180,21 +180,45 @@ def _markings(
 
 
 def estimate_marking_width(
-    map_bgr: np.ndarray, valid: np.ndarray | None, info: MapInfo, lane_width: float, cfg: AerialSettings
+    window: WindowReader, info: MapInfo, lane_width: float, cfg: AerialSettings, block: int = 2048, windows: int = 16
 ) -> float:
     """The map's widest marking (metres) before any width threshold is known: of the strokes up to half a lane wide,
     the area-weighted median width of the elongated blobs, per colour, the widest colour's (LaneMap measures the
-    widths again on the final mask)."""
+    widths again on the final mask). A map of more than `windows` blocks is measured on that many blocks spread
+    over it (more only while they show no marking): a median needs a sample, not the whole of a large map."""
     res = info.resolution
     loose = replace(cfg, segmentation=replace(cfg.segmentation, max_line_width=lane_width / 2))
-    inside = np.ones(map_bgr.shape[:2], bool) if valid is None else valid
-    white, yellow, _ = marking_masks(map_bgr, inside, res, loose.segmentation, yellow=Colour.YELLOW.name.lower() in cfg.colours)
-    masks = [white] if Colour.WHITE.name.lower() in cfg.colours else []
-    widths = []
-    for mask in [*masks, *([] if yellow is None else [yellow])]:
-        _, area, perimeter = component_shapes(remove_wide_strokes(mask, loose.segmentation.max_line_width / res))
-        big = (np.arange(len(area)) > 0) & (area * res**2 >= cfg.segmentation.min_cluster_area)
-        w = typical_width_px(area, perimeter, big)
-        widths += [] if w is None else [w * res]
-    require(bool(widths), "extractor.marking_width", f"no line-shaped marking in {info.image}; give the marking width")
-    return max(widths)
+    max_width_px = loose.segmentation.max_line_width / res
+    with_white, with_yellow = (c.name.lower() in cfg.colours for c in (Colour.WHITE, Colour.YELLOW))
+    h, w = info.height, info.width
+    halo = _reach(loose, res)
+    grid = [(r, c) for r in range(0, h, block) for c in range(0, w, block)]
+    spread = np.unique(np.linspace(0, len(grid) - 1, min(windows, len(grid))).round().astype(int))
+    order = [grid[i] for i in spread] + [grid[i] for i in np.setdiff1d(np.arange(len(grid)), spread)]
+    blobs: list[list[tuple[np.ndarray, np.ndarray]]] = [[], []]  # per colour: (area, perimeter) of each block's blobs
+
+    def widths() -> list[float]:
+        out = []
+        for found in blobs:
+            if found:
+                area, perimeter = (np.concatenate(a) for a in zip(*found, strict=True))
+                width = typical_width_px(area, perimeter, area * res**2 >= cfg.segmentation.min_cluster_area)
+                out += [] if width is None else [width * res]
+        return out
+
+    for k, (r, c) in enumerate(order):
+        if k >= len(spread) and widths():
+            break
+        r0, r1, c0, c1 = max(r - halo, 0), min(r + block + halo, h), max(c - halo, 0), min(c + block + halo, w)
+        core = np.s_[r - r0 : min(r + block, h) - r0, c - c0 : min(c + block, w) - c0]
+        bgr, valid = window(r0, r1, c0, c1)
+        inside = np.ones(bgr.shape[:2], bool) if valid is None else valid
+        white, yellow, _ = marking_masks(bgr, inside, res, loose.segmentation, yellow=with_yellow)
+        for found, mask in zip(blobs, (white if with_white else None, yellow), strict=True):
+            if mask is not None:
+                _, area, perimeter = component_shapes(np.ascontiguousarray(remove_wide_strokes(mask, max_width_px)[core]))
+                if len(area) > 1:
+                    found.append((area[1:], perimeter[1:]))
+    found = widths()
+    require(bool(found), "extractor.marking_width", f"no line-shaped marking in {info.image}; give the marking width")
+    return max(found)
