@@ -4,6 +4,7 @@ experiments share it, so a single-frame study sees exactly what a run sees."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any, TypeVar
@@ -234,12 +235,17 @@ def marking_colours(cfg: DictConfig) -> tuple[str, ...]:
 
 def map_windows(rec: Recording) -> WindowReader:
     """The map read window by window: a GeoTIFF from its tiles (a large orthomosaic never sits in memory whole),
-    any other image decoded once and sliced."""
+    any other image decoded on the first read, once for every user of this reader, and sliced."""
     info = rec.map_info
     if is_tiff(info.image):
         return lambda r0, r1, c0, c1: read_map(info.image, (r0, c0, r1 - r0, c1 - c0))
-    bgr, valid = rec.map_layers()
-    return lambda r0, r1, c0, c1: (bgr[r0:r1, c0:c1], None if valid is None else valid[r0:r1, c0:c1])
+    layers = functools.cache(rec.map_layers)
+
+    def window(r0: int, r1: int, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray | None]:
+        bgr, valid = layers()
+        return bgr[r0:r1, c0:c1], None if valid is None else valid[r0:r1, c0:c1]
+
+    return window
 
 
 def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
@@ -249,12 +255,13 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     validate(cfg)
     rec = load_dataset(cfg.dataset, progress=progress)
     colours = marking_colours(cfg)
+    windows = map_windows(rec)  # the set-up's stages share one decoded map (a large PNG decodes in seconds)
 
     def marking_estimate(lane_width: float) -> float:
         first, _ = resolve(cfg, RoadScale(lane_width, None, rec.map_info.resolution, rec.camera.mount.z, "", ""))
         settings = replace(to_dataclass(AerialSettings, first.extractor.aerial, "extractor.aerial"), colours=colours)
         key = map_key(rec.map_info, settings, lane_width, "marking width")
-        estimate = lambda: estimate_marking_width(map_windows(rec), rec.map_info, lane_width, settings)  # noqa: E731
+        estimate = lambda: estimate_marking_width(windows, rec.map_info, lane_width, settings)  # noqa: E731
         return cached(cache_directory(cfg.dataset.get("cache_dir")), key, estimate)
 
     scale = road_scale(cfg, rec.lane_width, rec.map_info.resolution, rec.camera.mount.z, marking_estimate)
@@ -280,7 +287,7 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     aerial_settings = replace(to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"), colours=colours)
 
     def extract() -> AerialFeatures:
-        aerial = extract_aerial_windows(map_windows(rec), rec.map_info, aerial_settings)
+        aerial = extract_aerial_windows(windows, rec.map_info, aerial_settings)
         if len(aerial.points) == 0:
             raise no_markings_error(rec.map_layers()[0], rec.map_info, aerial_settings)
         return aerial
