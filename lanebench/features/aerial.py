@@ -79,6 +79,17 @@ class AerialFeatures:
     wide: np.ndarray  # bool, map raster
     yellow: np.ndarray | None = None  # 0/255 the yellow part of `mask` (None: white markings only were extracted)
 
+    def unseen(self, block: int = 2048) -> np.ndarray:
+        """(H, W) bool: where the map cannot show a marking (unknown or wider than a line), written block by block
+        where there is any, so that the empty rest of a large map takes no memory."""
+        out = np.zeros_like(self.wide)
+        for r in range(0, out.shape[0], block):
+            for c in range(0, out.shape[1], block):
+                part = self.unknown.mask[r : r + block, c : c + block] | self.wide[r : r + block, c : c + block]
+                if part.any():
+                    out[r : r + block, c : c + block] = part
+        return out
+
 
 def glare_mask(background: np.ndarray, resolution: float, cfg: AerialSettings) -> np.ndarray:
     """Saturated reflections (uint8 mask): there the map holds no information at all."""
@@ -151,21 +162,25 @@ def extract_aerial_windows(window: WindowReader, info: MapInfo, cfg: AerialSetti
     cfg.validate()
     h, w = info.height, info.width
     halo = _reach(cfg, info.resolution)
-    mask, glare, unknown, wide, yellow = (np.zeros((h, w), np.uint8) for _ in range(5))
+    # zeros the OS maps on first write: the rasters' empty blocks (most of a large map) are never written, so
+    # they take no memory
+    mask, glare, yellow = (np.zeros((h, w), np.uint8) for _ in range(3))
+    unknown, wide = (np.zeros((h, w), bool) for _ in range(2))
     for r in range(0, h, block):
         for c in range(0, w, block):
             r0, r1, c0, c1 = max(r - halo, 0), min(r + block + halo, h), max(c - halo, 0), min(c + block + halo, w)
             core = np.s_[r - r0 : min(r + block, h) - r0, c - c0 : min(c + block, w) - c0]
             win = _extract_window(*window(r0, r1, c0, c1), info.resolution, cfg)
             for out, part in zip((mask, glare, unknown, wide, yellow), win, strict=True):
-                out[r : r + block, c : c + block] = part[core]
+                if part[core].any():
+                    out[r : r + block, c : c + block] = part[core]
     pts = []
     for r in range(0, h, block):  # row-major, as np.nonzero of the whole mask
         rows, cols = np.nonzero(mask[r : r + block])
         pts.append(info.pixel_to_world(cols, rows + r))
     points = voxel_downsample(np.concatenate(pts), cfg.voxel)
     with_yellow = Colour.YELLOW.name.lower() in cfg.colours
-    return AerialFeatures(mask, glare, points, UnknownRegions(unknown > 0, info), wide > 0, yellow if with_yellow else None)
+    return AerialFeatures(mask, glare, points, UnknownRegions(unknown, info), wide, yellow if with_yellow else None)
 
 
 def _markings(
