@@ -170,7 +170,8 @@ class _Components:
 
     area: np.ndarray
     perimeter: np.ndarray
-    cut: np.ndarray  # touches suppressed glare or the map's edge: its length is not its marking's
+    cut: np.ndarray  # touches suppressed glare: its length is not its marking's, which may go on under the glare
+    edge: np.ndarray  # touches the map's edge: its length is not its marking's either
     sum_col: np.ndarray  # pixel column and row sums (centroids)
     sum_row: np.ndarray
     strips: list[tuple[int, int, int, np.ndarray]]  # (first row, end row, label offset, labels of its marking pixels)
@@ -179,26 +180,29 @@ class _Components:
     def of(cls, mask: np.ndarray, glare: np.ndarray | None) -> _Components:
         h = mask.shape[0]
         with_glare = glare is not None and bool(glare.any())
-        parts: list[list[np.ndarray]] = [[np.zeros(1)], [np.ones(1)], [np.zeros(1, bool)], [np.zeros(1)], [np.zeros(1)]]
+        background = ((0.0, float), (1.0, float), (False, bool), (False, bool), (0.0, float), (0.0, float))  # label 0
+        parts: list[list[np.ndarray]] = [[np.array([v], t)] for v, t in background]
         strips, offset = [], 0
         for r0, r1 in _strips(mask, STRIP_ROWS):
             labels, area, perim = component_shapes(mask[r0:r1])
             n = len(area)
             rr, cc = np.nonzero(mask[r0:r1])
             lab = labels[rr, cc]
-            cut = np.zeros(n, bool)
-            edges = [labels[:, 0], labels[:, -1], *([labels[0]] if r0 == 0 else []), *([labels[-1]] if r1 == h else [])]
-            cut[np.concatenate(edges)] = True
+            rims = [labels[:, 0], labels[:, -1], *([labels[0]] if r0 == 0 else []), *([labels[-1]] if r1 == h else [])]
+            cut, edge = np.zeros(n, bool), np.zeros(n, bool)
+            edge[np.concatenate(rims)] = True
             if with_glare:  # a 5x5 dilation reaches 2 rows beyond the strip
                 g0, g1 = max(r0 - 2, 0), min(r1 + 2, h)
                 near = cv2.dilate(glare[g0:g1], np.ones((5, 5), np.uint8))[r0 - g0 : r0 - g0 + r1 - r0] > 0
                 cut[np.unique(labels[near & (mask[r0:r1] > 0)])] = True
-            for acc, v in zip(parts, (area, perim, cut, np.bincount(lab, cc, n), np.bincount(lab, rr + r0, n)), strict=True):
+            for acc, v in zip(
+                parts, (area, perim, cut, edge, np.bincount(lab, cc, n), np.bincount(lab, rr + r0, n)), strict=True
+            ):
                 acc.append(v[1:])
             strips.append((r0, r1, offset, lab))
             offset += n - 1
-        area, perim, cut, sc, sr = (np.concatenate(p) for p in parts)
-        return cls(area, perim, cut, sc, sr, strips)
+        area, perim, cut, edge, sc, sr = (np.concatenate(p) for p in parts)
+        return cls(area, perim, cut, edge, sc, sr, strips)
 
 
 def _blocks(shape: tuple[int, ...], side: int, halo: int) -> Iterator[tuple[slice, slice, slice, slice]]:
@@ -385,7 +389,8 @@ class LaneMap:
         line_like = real & (width_px >= 0.5 * w_comp) & (width_px <= 2.0 * w_comp) & ((length_px >= 3.0 * w_comp) | cut)
         if not clean:
             line_like = real.copy()
-        split = _split_short_long(length_px[line_like & ~cut])
+        whole = ~cut & ~comps.edge  # lengths that are their markings': a large map's edge cuts lines to any length
+        split = _split_short_long(length_px[line_like & whole])
         dashed = line_like & (length_px < split) if split is not None else np.zeros_like(line_like)
         comp_class = np.full(len(area), -1, np.int8)
         comp_class[line_like] = LineClass.SOLID
@@ -395,8 +400,8 @@ class LaneMap:
             classes[r0:r1][marking_mask[r0:r1] > 0] = comp_class[offset + lab]
         dash_len = period = None
         if dashed.any():
-            whole = dashed & ~cut
-            dash_len = float(np.median(length_px[whole] - width_px[whole])) * res if whole.any() else None
+            full = dashed & whole
+            dash_len = float(np.median(length_px[full] - width_px[full])) * res if full.any() else None
             ids = np.flatnonzero(dashed)
             if len(ids) > 1:  # median distance from each dash's centroid to the nearest other one
                 c = np.column_stack([comps.sum_col[ids], comps.sum_row[ids]]) / area[ids, None]
