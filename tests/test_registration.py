@@ -140,3 +140,32 @@ def test_a_map_too_large_for_one_table_keeps_a_table_per_target() -> None:
         icp.set_target(target)
         results.append(icp.register(source, np.array([[1.02, 0.01, 0.01]]))[0].pose)
     np.testing.assert_array_equal(*results)
+
+
+def test_a_large_map_answers_from_pages_like_the_map_wide_table(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Beyond MAP_TABLE_MAX_CELLS the map is indexed in overlapping pages: ROI crops along the road register as
+    with the map's one table, and only the last PAGES_KEPT pages stay in memory."""
+    import lanebench.registration.nearest as nearest
+
+    cloud = lane_map()
+    results: dict[bool, list[np.ndarray]] = {}
+    for paged in (False, True):
+        rng = np.random.default_rng(5)
+        if paged:
+            monkeypatch.setattr(nearest, "MAP_TABLE_MAX_CELLS", 10_000)
+            monkeypatch.setattr(nearest, "PAGE_CELLS", 256)  # pages 1.28 m wide, a crop of 0.5 m (+ margins) fits one
+        icp = CustomIcp(IcpSettings(max_iterations=50, max_correspondence_distance=0.05))
+        icp.set_map(cloud)
+        assert (icp._cache._map is None) == paged
+        results[paged] = []
+        for x in np.arange(0.6, 3.2, 0.2):  # crops along the road, as the ROI follows the car
+            crop = cloud[(cloud[:, 0] > x) & (cloud[:, 0] < x + 0.5)]
+            icp.set_target(crop)
+            assert not paged or icp._cache._index._table.base is not None  # a window of a page, not a table of its own
+            seen = crop[(crop[:, 0] > x + 0.1) & (crop[:, 0] < x + 0.4)]  # the crop's middle, seen from (x, 0, 0.05)
+            world = seen + rng.normal(0.0, 0.003, seen.shape)
+            c, s = np.cos(0.05), np.sin(0.05)
+            source = (world - np.array([x, 0.0])) @ np.array([[c, -s], [s, c]])
+            results[paged].append(icp.register(source, np.array([[x + 0.02, 0.01, 0.07]]))[0].pose)
+        assert not paged or 1 < len(icp._cache._pages) <= nearest.PAGES_KEPT
+    np.testing.assert_array_equal(np.array(results[True]), np.array(results[False]))

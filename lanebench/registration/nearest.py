@@ -24,6 +24,8 @@ from scipy.spatial import cKDTree
 
 _REMAP_LIMIT = 32000  # cv2.remap addresses its source table and its query maps with 16-bit rows / columns
 MAP_TABLE_MAX_CELLS = 50_000_000  # a map-wide nearest table holds 12 bytes a cell (labels, table): about 0.6 GB here
+PAGE_CELLS = 2048  # side of a large map's table pages (cells): 50 MB each, a target up to half of it fits one
+PAGES_KEPT = 4
 _REMAP_COLUMNS = 16384  # queries go through remap as rows of this many points, at most _REMAP_LIMIT rows per call
 
 
@@ -226,8 +228,11 @@ def build_index(kind: str, points: np.ndarray, *, cell: float, margin: float) ->
 class TargetCache:
     """The nearest index of the last target, rebuilt only when a different cloud arrives.
 
-    After `set_map`, targets are parts of that map cloud (ROI crops) and a lookup index is a window of the
-    map's one table (`GridLookup.window`) instead of a table of its own.
+    After `set_map`, targets are parts of that map cloud (ROI crops) and a lookup index is a window of a table
+    built once (`GridLookup.window`) instead of a table of its own: the map's one table, or, for a map whose
+    raster would exceed MAP_TABLE_MAX_CELLS, one of the overlapping pages (PAGE_CELLS squares at half-page
+    steps, each a table of the map points inside it) the car has visited, the last PAGES_KEPT of them kept. A
+    target fits a page when its extent is at most half a page: the per-frame cost does not grow with the map.
     """
 
     nearest: str
@@ -236,28 +241,49 @@ class TargetCache:
     _target: np.ndarray | None = field(default=None, init=False, repr=False)
     _index: NearestIndex | None = field(default=None, init=False, repr=False)
     _map: GridLookup | None = field(default=None, init=False, repr=False)
+    _cloud: np.ndarray | None = field(default=None, init=False, repr=False)  # paged map: its cloud, lower corner ...
+    _base: np.ndarray = field(default_factory=lambda: np.zeros(2), init=False, repr=False)
+    _pages: dict[tuple[int, int], GridLookup] = field(default_factory=dict, init=False, repr=False)  # ... tables by page
 
     def set_map(self, cloud: np.ndarray) -> None:
-        """Index the whole map cloud (Mx2) once; the targets that follow are subsets of it. A map whose raster
-        would exceed MAP_TABLE_MAX_CELLS keeps a table per target (same answers, built per frame)."""
-        self._target = self._index = self._map = None
+        """Index the whole map cloud (Mx2) once (in pages when large); the targets that follow are subsets of it."""
+        self._target = self._index = self._map = self._cloud = None
+        self._pages = {}
         cloud = np.asarray(cloud, dtype=np.float64).reshape(-1, 2)
         if self.nearest != "lookup" or len(cloud) == 0:
             return
-        margin = self.margin + self.cell  # a cell to spare: see GridLookup.window
-        span = np.array([np.ptp(cloud[:, 0]), np.ptp(cloud[:, 1])]) + 2 * margin
+        span = np.array([np.ptp(cloud[:, 0]), np.ptp(cloud[:, 1])]) + 2 * (self.margin + self.cell)
         if np.prod(np.ceil(span / self.cell) + 2) > MAP_TABLE_MAX_CELLS:
+            self._cloud, self._base = cloud, cloud.min(axis=0)
             return
         with opencv_single_thread():
-            self._map = GridLookup(cloud, cell=self.cell, margin=margin)
+            self._map = GridLookup(cloud, cell=self.cell, margin=self.margin + self.cell)  # a cell to spare: see window
+
+    def _page(self, tgt: np.ndarray) -> GridLookup | None:
+        """The table of the page that holds `tgt` with its margin (built on first use), or None if none does."""
+        assert self._cloud is not None
+        step = 0.5 * PAGE_CELLS * self.cell
+        lo, hi = ((tgt.min(axis=0) - self.margin - self._base) / step, (tgt.max(axis=0) + self.margin - self._base) / step)
+        key = (int(np.floor(lo[0])), int(np.floor(lo[1])))
+        if (hi >= np.array(key) + 2).any():
+            return None
+        if key not in self._pages:
+            corner = self._base + step * np.array(key)
+            inside = ((self._cloud >= corner) & (self._cloud < corner + 2 * step)).all(axis=1)
+            if len(self._pages) >= PAGES_KEPT:
+                del self._pages[next(iter(self._pages))]  # the oldest page
+            with opencv_single_thread():
+                self._pages[key] = GridLookup(self._cloud[inside], cell=self.cell, margin=self.margin + self.cell)
+        return self._pages[key]
 
     def update(self, target: np.ndarray) -> bool:
         """Index `target` (Mx2) unless it equals the cached cloud; True if the index was rebuilt."""
         tgt = np.asarray(target, dtype=np.float64).reshape(-1, 2)
         if self._target is not None and self._target.shape == tgt.shape and np.array_equal(self._target, tgt):
             return False
-        if self._map is not None and len(tgt):
-            self._index = self._map.window(tgt, self.margin)
+        table = self._map if self._cloud is None or not len(tgt) else self._page(tgt)
+        if table is not None and len(tgt):
+            self._index = table.window(tgt, self.margin)
         else:
             with opencv_single_thread():
                 self._index = build_index(self.nearest, tgt, cell=self.cell, margin=self.margin)
