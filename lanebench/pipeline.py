@@ -102,7 +102,7 @@ class Pipeline:
         hint = None if is_auto(given) else float(given)
         aerial_settings = to_dataclass(AerialSettings, self.cfg.extractor.aerial, "extractor.aerial")
         key = map_key(info, aerial_settings, "lanemap", clean, band, hint, self.aerial.yellow is not None)
-        unknown = self.aerial.unseen()  # a marking under glare or crossing a light streak is not seen
+        unknown = self.aerial.unseen  # a marking under glare or crossing a light streak is not seen
 
         def build() -> LaneMap:
             return LaneMap.build(

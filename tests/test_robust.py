@@ -221,8 +221,8 @@ def test_a_light_streak_across_a_line_is_an_unknown_region_not_a_gap() -> None:
     info = MapInfo(Path("streak.png"), RES, (0.0, 0.0), 200, 400)
     aerial = extract_aerial(bgr, info, AerialSettings())
     crossing = (slice(95, 100), slice(185, 200))
-    assert aerial.mask[crossing].max() == 0 and aerial.wide[crossing].all()
-    assert aerial.mask[95:100, 20:100].min() == 255 and not aerial.wide[95:100, 20:100].any()
+    assert aerial.mask[crossing].max() == 0 and aerial.unseen[crossing].all()
+    assert aerial.mask[95:100, 20:100].min() == 255 and not aerial.unseen[95:100, 20:100].any()
 
 
 def test_pitch_offset_recovered_from_frames(synthetic_recording: Path) -> None:

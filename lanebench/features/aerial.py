@@ -69,26 +69,16 @@ class UnknownRegions:
 @dataclass
 class AerialFeatures:
     """The map's marking mask, the suppressed glare mask, the cloud in world metres, the unknown
-    regions (glare grown by unknown_margin) where onboard points cannot be checked, and the regions
-    dropped as wider than a line (a marking crossing a light streak is lost there too)."""
+    regions (glare grown by unknown_margin) where onboard points cannot be checked, and where the map cannot
+    show a marking at all: those regions and the ones dropped as wider than a line (a marking crossing a
+    light streak is lost there too)."""
 
     mask: np.ndarray
     glare: np.ndarray
     points: np.ndarray
     unknown: UnknownRegions
-    wide: np.ndarray  # bool, map raster
+    unseen: np.ndarray  # bool, map raster: unknown or wider than a line
     yellow: np.ndarray | None = None  # 0/255 the yellow part of `mask` (None: white markings only were extracted)
-
-    def unseen(self, block: int = 2048) -> np.ndarray:
-        """(H, W) bool: where the map cannot show a marking (unknown or wider than a line), written block by block
-        where there is any, so that the empty rest of a large map takes no memory."""
-        out = np.zeros_like(self.wide)
-        for r in range(0, out.shape[0], block):
-            for c in range(0, out.shape[1], block):
-                part = self.unknown.mask[r : r + block, c : c + block] | self.wide[r : r + block, c : c + block]
-                if part.any():
-                    out[r : r + block, c : c + block] = part
-        return out
 
 
 def glare_mask(background: np.ndarray, resolution: float, cfg: AerialSettings) -> np.ndarray:
@@ -165,13 +155,13 @@ def extract_aerial_windows(window: WindowReader, info: MapInfo, cfg: AerialSetti
     # zeros the OS maps on first write: the rasters' empty blocks (most of a large map) are never written, so
     # they take no memory
     mask, glare, yellow = (np.zeros((h, w), np.uint8) for _ in range(3))
-    unknown, wide = (np.zeros((h, w), bool) for _ in range(2))
+    unknown, unseen = (np.zeros((h, w), bool) for _ in range(2))
     for r in range(0, h, block):
         for c in range(0, w, block):
             r0, r1, c0, c1 = max(r - halo, 0), min(r + block + halo, h), max(c - halo, 0), min(c + block + halo, w)
             core = np.s_[r - r0 : min(r + block, h) - r0, c - c0 : min(c + block, w) - c0]
-            win = _extract_window(*window(r0, r1, c0, c1), info.resolution, cfg)
-            for out, part in zip((mask, glare, unknown, wide, yellow), win, strict=True):
+            m, g, u, wide, y = _extract_window(*window(r0, r1, c0, c1), info.resolution, cfg)
+            for out, part in zip((mask, glare, unknown, unseen, yellow), (m, g, u, cv2.bitwise_or(u, wide), y), strict=True):
                 if part[core].any():
                     out[r : r + block, c : c + block] = part[core]
     pts = []
@@ -180,7 +170,7 @@ def extract_aerial_windows(window: WindowReader, info: MapInfo, cfg: AerialSetti
         pts.append(info.pixel_to_world(cols, rows + r))
     points = voxel_downsample(np.concatenate(pts), cfg.voxel)
     with_yellow = Colour.YELLOW.name.lower() in cfg.colours
-    return AerialFeatures(mask, glare, points, UnknownRegions(unknown, info), wide, yellow if with_yellow else None)
+    return AerialFeatures(mask, glare, points, UnknownRegions(unknown, info), unseen, yellow if with_yellow else None)
 
 
 def _markings(

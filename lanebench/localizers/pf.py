@@ -280,6 +280,7 @@ class ParticleFilter:
         self._injected_total = 0
         self._first_fix: int | None = None
         self._estimate: np.ndarray | None = None
+        self._estimate_cov = np.zeros((3, 3))  # what the motion filter is told of the estimate's spread
         if pose is None:
             particles = self.uniform()
             self._set(particles, np.zeros(len(particles), bool), self.gate)
@@ -312,10 +313,11 @@ class ParticleFilter:
         """Move every particle by the motion step plus its own noise draw. Constant velocity with no motion
         seen yet takes the step from the floor texture's motion between the BEVs (the robust tracker's seed)."""
         base = self._estimate if self._estimate is not None else np.zeros(3)  # the motion filter's last estimate
-        predicted, cov_pred = self.motion.predict(base, np.zeros((3, 3)), frame.timestamp, frame.odometry_step)
+        predicted, cov_pred = self.motion.predict(base, self._estimate_cov, frame.timestamp, frame.odometry_step)
         step = relative(base, predicted)
-        turn = composition_jacobians(base, step)[1]
-        step_cov = turn.T @ cov_pred @ turn  # the step's spread in the vehicle frame the particles move in
+        moved, turn = composition_jacobians(base, step)
+        # the particles carry the estimate's own spread: they move by the step's (in the vehicle frame they move in)
+        step_cov = turn.T @ (cov_pred - moved @ self._estimate_cov @ moved.T) @ turn
         self._resolved = self.motion.resolve(frame.odometry_step is not None)
         seen = frame.features is not None and self._previous_bev is not None
         if self._resolved == Motion.CONSTANT_VELOCITY and not self.motion.knows_velocity and seen:
@@ -324,7 +326,7 @@ class ParticleFilter:
             dt = frame.timestamp - self._last_t if self._last_t is not None else 0.0
             sigma = 2.0 * self.extractor.bev.spec.resolution  # the robust tracker's measured texture-step error
             step_cov = step_covariance(step, dt, self.settings.velocity_noise) + np.diag([sigma**2, sigma**2, 0.0])
-        noise = self._rng.normal(size=self.particles.shape) * np.sqrt(np.diag(step_cov))
+        noise = self._rng.normal(size=self.particles.shape) * np.sqrt(np.maximum(np.diag(step_cov), 0.0))
         self.particles = compose_many(self.particles, step + noise)
 
     def log_likelihood(self, particles: np.ndarray, pts: np.ndarray, cls: np.ndarray, sigma: float) -> np.ndarray:
@@ -495,7 +497,7 @@ class ParticleFilter:
             status = "degenerate" if degeneracy > self.lanemap.stats.marking_width else "ok"
         if status != "searching" and self._first_fix is None:
             self._first_fix = frame.index
-        self._observe(frame, pose, searching)
+        self._observe(frame, pose, None if searching or fit is None else fit.covariance[:3, :3], searching)
         if ess < s.resample_ess * n_particles or injected:
             self._resample()
         self._counts.append(n_particles)
@@ -550,20 +552,21 @@ class ParticleFilter:
         self.particles[m, 1] = target[1] + s * rel[:, 0] + c * rel[:, 1]
         self.particles[m, 2] = wrap_angle(self.particles[m, 2] + d_yaw)
 
-    def _observe(self, frame: FrameInput, pose: np.ndarray, searching: bool) -> None:
+    def _observe(self, frame: FrameInput, pose: np.ndarray, cov: np.ndarray | None, searching: bool) -> None:
         """Constant velocity extrapolates estimates only once a mode is claimed (a searching cloud's mean
-        jumps between hypotheses); until then it keeps the frame time and the unseen-speed noise."""
+        jumps between hypotheses); until then it keeps the frame time and the unseen-speed noise. The twist
+        follows a correction as far as the refinement's covariance `cov` says it measured it (None: exact), as
+        in the robust tracker: an estimate sliding along a single arc must not become a slower twist."""
         if searching:
             self.motion.reset()
-        # the particles carry the pose's spread: the motion filter takes the estimate as exact (its pose block
-        # stays zero, so the step it predicts from a zero covariance is the step's own spread)
-        self.motion.observe(frame.timestamp, pose)
+        self._estimate_cov = np.zeros((3, 3)) if cov is None else cov
+        self.motion.observe(frame.timestamp, pose, cov)
         self._estimate = pose
 
     def _keep(self, frame: FrameInput, predicted: np.ndarray, status: str, t0: float, n_skipped: int = 0) -> Estimate:
         """No usable measurement: the particles keep their predicted spread and weights."""
         post = self.mode()
-        self._observe(frame, post.mean, status == "searching")
+        self._observe(frame, post.mean, None, status == "searching")
         self._counts.append(len(self.particles))
         numbers = {"n_source": 0, "n_skipped": n_skipped, "fitness": 0.0, "n_particles": len(self.particles)}
         numbers.update(covariance_columns(post.covariance))
