@@ -192,39 +192,6 @@ def test_constant_velocity_filters_the_twist_and_ignores_what_the_markings_did_n
     assert np.allclose(model.velocity, before)
 
 
-def test_odometry_calibration_learns_a_scale_error_and_a_yaw_rate_bias() -> None:
-    """Odometry that over-reads distance by 4 % and drifts 0.01 rad/s in heading, corrected by mm-accurate
-    estimates on an arc: the calibration converges to both errors and the prediction then follows the truth
-    (uncalibrated, it is off by the scale error times the step); a frame whose estimate is only the prediction
-    leaves the calibration as it was."""
-    scale, bias, dt, sd = 0.04, 0.01, 0.1, 0.002
-    models = {c: MotionModel(Motion.ODOMETRY, MotionNoise(), MotionNoise(), calibrate=c) for c in (True, False)}
-    rng = np.random.default_rng(0)
-    step = np.array([0.05, 0.0, 0.05])  # 0.5 m/s on a 1 m radius at 10 fps
-    truth = np.zeros(3)
-    cov = np.diag([sd**2, sd**2, (0.1 * sd) ** 2])
-    estimate = {c: truth.copy() for c in models}
-    for model in models.values():
-        model.observe(0.0, truth, cov)
-    read = np.array([step[0] * (1 + scale), 0.0, step[2] + bias * dt])
-    errors = {}
-    for k in range(1, 150):
-        truth = compose_pose(truth, step)
-        for c, model in models.items():
-            predicted, _ = model.predict(estimate[c], cov, k * dt, read)
-            errors[c] = float(np.hypot(*(predicted[:2] - truth[:2])))
-            estimate[c] = truth + rng.normal(0, sd, 3) * [1, 1, 0.1]
-            model.observe(k * dt, estimate[c], cov)
-    correction, yaw_bias = models[True].calibration
-    assert correction == pytest.approx(1 / (1 + scale) - 1, abs=0.005) and yaw_bias == pytest.approx(bias, abs=0.004)
-    assert np.allclose(models[False].calibration, 0.0)
-    assert errors[True] < 0.3 * errors[False]
-    before = models[True].calibration
-    predicted, cov_pred = models[True].predict(estimate[True], cov, 150 * dt, read)
-    models[True].observe(150 * dt, predicted, cov_pred)  # no measurement: the prediction stands
-    assert np.allclose(models[True].calibration, before)
-
-
 def test_a_line_cut_by_an_unknown_region_does_not_pull_points_to_its_end() -> None:
     """Beyond a dash's real end a point is pulled to the end; beyond an end made by an unknown region
     (glare, a light streak) it is matched to the line only."""

@@ -29,7 +29,6 @@ class_aware: true             # solid matches solid, dashed matches dashed (fals
 dash_candidates: true         # also start one dash period ahead and behind the prediction
 selection: posterior          # posterior (field likelihood x motion prior) | likelihood (best fit alone)
 fusion: true                  # the motion prior enters the registration (false: registration alone)
-odometry_calibration: true    # estimate the odometry's distance scale error and yaw-rate bias (wheel radius, gyro bias) from the registrations
 skip_unknown: true            # skip points that the prediction places in map regions without information
 min_source_points: 30
 min_fit_fraction: 0.5         # a frame with fewer points near their marking is lost

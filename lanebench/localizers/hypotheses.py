@@ -208,7 +208,7 @@ class HypothesisSet:
             ]
         tracks = []
         for f, cost in zip(fits, self._score(fits, pts, cls) if fits else [], strict=True):
-            motion = MotionModel(loc.motion.kind, loc.settings.odometry_noise, loc.settings.velocity_noise, loc.motion.calibrate)
+            motion = MotionModel(loc.motion.kind, loc.settings.odometry_noise, loc.settings.velocity_noise)
             motion.reset()
             motion.observe(timestamp, f.fit.pose, f.fit.covariance[:3, :3])
             mount = replace(loc.mount_filter)  # a fresh filter: at the calibration, with its spread

@@ -4,14 +4,12 @@
 body twist (a Kalman filter on pose and twist); `none` keeps the last pose (the paper); `auto` is
 odometry when the recording has it, else constant velocity. The noise follows AMCL's odometry
 model: per-step standard deviations proportional to the translation and rotation of the step,
-plus a floor per second for what the step itself cannot show (a start, a stop). With `calibrate`,
-odometry's systematic errors (a distance scale error, a yaw-rate bias: wheel radius, gyro bias) are two
-more states of the filter, corrected by every registration the way the constant-velocity twist is.
+plus a floor per second for what the step itself cannot show (a start, a stop).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
@@ -68,14 +66,12 @@ def propagate(pose: np.ndarray, cov: np.ndarray, step: np.ndarray, step_cov: np.
 
 @dataclass(frozen=True)
 class _Prediction:
-    """A prediction that carries states beside the pose: the joint mean and covariance of (pose, extra) it made;
-    extra is the body twist (constant velocity) or the odometry's calibration (odometry with `calibrate`)."""
+    """A constant-velocity prediction: the joint mean and covariance of (pose, body twist) it made."""
 
     timestamp: float
     pose: np.ndarray  # (3,) predicted pose
-    extra: np.ndarray  # (3,) body twist (vx, vy, yaw rate) per second, or (2,) odometry calibration
-    joint: np.ndarray  # (3 + k, 3 + k) covariance of (pose, extra)
-    odometry: bool = False  # extra is the odometry calibration
+    velocity: np.ndarray  # (3,) body twist (vx, vy, yaw rate) per second
+    joint: np.ndarray  # (6, 6) covariance of (pose, twist)
 
 
 @dataclass
@@ -92,7 +88,6 @@ class MotionModel:
     kind: Motion
     odometry_noise: MotionNoise
     velocity_noise: MotionNoise
-    calibrate: bool = False  # odometry: also estimate its distance scale error and yaw-rate bias
 
     def __post_init__(self) -> None:
         self.reset()
@@ -108,12 +103,6 @@ class MotionModel:
         self._velocity = np.zeros(3)
         self._velocity_cov = np.diag([n.start_speed**2, n.start_speed**2, n.rot_per_s**2])
         self._cross = np.zeros((3, 3))  # covariance of the last pose estimate with the twist
-        # odometry calibration: (distance correction as a fraction of the distance read, yaw-rate bias rad/s), a priori
-        # as large as the per-metre translation and per-second heading noise the odometry is modelled with
-        o = self.odometry_noise
-        self._calibration = np.zeros(2)
-        self._calibration_cov = np.diag([o.trans_per_m**2, o.rot_per_s**2])
-        self._calibration_cross = np.zeros((3, 2))  # covariance of the last pose estimate with the calibration
         self._prediction: _Prediction | None = None
         self._last_t: float | None = None
         self._updates = 0
@@ -128,38 +117,30 @@ class MotionModel:
         """The filtered body twist (vx, vy, yaw rate) per second."""
         return self._velocity.copy()
 
-    @property
-    def calibration(self) -> np.ndarray:
-        """The odometry's estimated (distance correction as a fraction, yaw-rate bias rad/s); zeros unless `calibrate`."""
-        return self._calibration.copy()
-
     def observe(self, timestamp: float, pose: np.ndarray, cov: np.ndarray | None = None) -> None:
-        """Take this frame's estimate (and its covariance; None: exact): the twist, or the odometry calibration,
-        follows the correction."""
+        """Take this frame's estimate (and its covariance; None: exact): the twist follows the correction."""
         pred = self._prediction
         self._prediction = None
         self._last_t = float(timestamp)
         if pred is None or pred.timestamp != timestamp:
             self._cross = np.zeros((3, 3))
-            self._calibration_cross = np.zeros((3, 2))
             return
         c = np.zeros((3, 3)) if cov is None else np.asarray(cov, dtype=np.float64)
-        p_pp, p_pe, p_ee = pred.joint[:3, :3], pred.joint[:3, 3:], pred.joint[3:, 3:]
-        gain = np.linalg.solve(p_pp, p_pe).T  # extra states from the pose: cov_ep cov_pp^-1
+        p_pp, p_pv, p_vv = pred.joint[:3, :3], pred.joint[:3, 3:], pred.joint[3:, 3:]
+        gain = np.linalg.solve(p_pp, p_pv).T  # twist from pose: cov_vp cov_pp^-1
         correction = np.asarray(pose, dtype=np.float64) - pred.pose
         correction[2] = float(wrap_angle(correction[2]))
-        extra, extra_cov, cross = pred.extra + gain @ correction, p_ee - gain @ p_pe + gain @ c @ gain.T, c @ gain.T
-        if pred.odometry:
-            self._calibration, self._calibration_cov, self._calibration_cross = extra, extra_cov, cross
-            return
-        self._velocity, self._velocity_cov, self._cross = extra, extra_cov, cross
+        self._velocity = pred.velocity + gain @ correction
+        self._velocity_cov = p_vv - gain @ p_pv + gain @ c @ gain.T
+        self._cross = c @ gain.T
         self._updates += 1
 
     def widen(self, factor: float) -> None:
         """The last prediction was too confident by `factor` in variance (an innovation outlier): pose and
-        twist (or calibration) alike, so that the twist follows the larger correction (entering a bend)."""
+        twist alike, so that the twist follows the larger correction (entering a bend)."""
         if self._prediction is not None:
-            self._prediction = replace(self._prediction, joint=self._prediction.joint * factor)
+            pred = self._prediction
+            self._prediction = _Prediction(pred.timestamp, pred.pose, pred.velocity, pred.joint * factor)
 
     def predict(
         self, pose: np.ndarray, cov: np.ndarray, timestamp: float, odometry_step: np.ndarray | None
@@ -170,34 +151,11 @@ class MotionModel:
         if kind == Motion.ODOMETRY:
             require(odometry_step is not None, "localizer.motion", "odometry needs odometry.csv in the recording")
             assert odometry_step is not None
-            if self.calibrate:
-                return self._predict_odometry(
-                    np.asarray(pose, dtype=np.float64), np.asarray(cov, dtype=np.float64), odometry_step, timestamp, dt
-                )
             return propagate(pose, cov, odometry_step, step_covariance(odometry_step, dt, self.odometry_noise))
         if kind == Motion.NONE:
             zero = np.zeros(3)
             return propagate(pose, cov, zero, step_covariance(zero, dt, self.velocity_noise))
         return self._predict_velocity(np.asarray(pose, dtype=np.float64), np.asarray(cov, dtype=np.float64), timestamp, dt)
-
-    def _predict_odometry(
-        self, pose: np.ndarray, cov: np.ndarray, step: np.ndarray, timestamp: float, dt: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The odometry step corrected by the calibration: the joint (pose, calibration) prediction. A scale error
-        left alone grows the along-track error with the distance driven (not with its square root, as the per-step
-        noise does); a bend, where the markings tie the along-track position to the heading, turns it into a
-        heading error."""
-        k, bias = self._calibration
-        corrected = np.array([step[0] * (1.0 + k), step[1] * (1.0 + k), step[2] - bias * dt])
-        f, g = composition_jacobians(pose, corrected)
-        by_calibration = np.array([[step[0], 0.0], [step[1], 0.0], [0.0, -dt]])  # d corrected step / d (k, bias)
-        jac = np.block([[f, g @ by_calibration], [np.zeros((2, 3)), np.eye(2)]])
-        joint = np.block([[cov, self._calibration_cross], [self._calibration_cross.T, self._calibration_cov]])
-        joint = jac @ joint @ jac.T
-        joint[:3, :3] += g @ step_covariance(corrected, dt, self.odometry_noise) @ g.T
-        predicted = compose(pose, corrected)
-        self._prediction = _Prediction(float(timestamp), predicted, self._calibration.copy(), joint, odometry=True)
-        return predicted, joint[:3, :3].copy()
 
     def _predict_velocity(self, pose: np.ndarray, cov: np.ndarray, timestamp: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Constant twist over `dt`: the joint (pose, twist) prediction of the Kalman filter."""

@@ -88,7 +88,6 @@ class RobustSettings:
     dash_candidates: bool = True  # also start one dash period ahead and behind
     selection: str = "posterior"  # posterior (likelihood x prior) | likelihood (ignores the prior, like lowest RMSE)
     fusion: bool = True  # the motion prior enters the registration (off: registration alone)
-    odometry_calibration: bool = True  # estimate the odometry's distance scale error and yaw-rate bias as it goes
     skip_unknown: bool = True  # drop points the prediction puts in map regions with no information
     min_source_points: int = 30
     min_fit_fraction: float = 0.5  # below this share of points near their marking the frame is lost
@@ -158,7 +157,7 @@ class RobustLocalizer:
             estimate_mount=s.mount == "estimated",
         )
         self.mount_filter = MountFilter(np.radians(s.mount_sigma_deg), np.radians(s.mount_rate_deg_s))
-        self.motion = MotionModel(Motion(s.motion), s.odometry_noise, s.velocity_noise, s.odometry_calibration)
+        self.motion = MotionModel(Motion(s.motion), s.odometry_noise, s.velocity_noise)
         self._resolved = Motion(s.motion)
         self._edge = edge_band(self.extractor.roi)
         self.bev_motion = BevMotion(self.extractor.bev.spec, self.extractor.roi)
