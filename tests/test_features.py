@@ -12,7 +12,7 @@ import pytest
 from lanebench.camera import BevSpec, BirdsEyeView, Camera
 from lanebench.features.aerial import AerialSettings, extract_aerial
 from lanebench.features.onboard import OnboardExtractor, lane_spacing
-from lanebench.features.segment import voxel_downsample
+from lanebench.features.segment import WhiteSegmentation, marking_masks, voxel_downsample
 from lanebench.geometry import transform_points
 from lanebench.recording import load_recording
 from lanebench.registration.nearest import KdTree
@@ -99,3 +99,24 @@ def test_voxel_downsample_keeps_one_mean_per_cell() -> None:
     out = voxel_downsample(pts, 0.01)
     assert len(out) == 2
     assert np.allclose(sorted(out[:, 0]), [0.0025, 0.051])
+
+
+def test_local_background_ignores_the_unseen_ground_at_the_apex_of_the_view() -> None:
+    """A BEV's view is a triangle that narrows to its apex next to the car, narrower there than the background
+    disc: measured over the black unseen ground too, the local background at the apex is the black fill and the
+    whole noisy dark floor there passes as bright. Measured on the view only, only the white line does."""
+    res, cfg = 0.005, WhiteSegmentation(max_line_width=0.09)
+    h, w = 200, 300
+    rng = np.random.default_rng(0)
+    floor = np.clip(60 + 1.5 * rng.standard_normal((h, w)), 0, 255)
+    rows, cols = np.mgrid[0:h, 0:w]
+    view = np.abs(cols - w / 2) < 10 + 0.7 * (h - rows)  # 20 px wide at the apex (bottom), the disc is 36 px
+    line = np.abs(cols - (w / 2 + 0.3 * (h - rows))) < 5
+    value = np.where(line, 200.0, floor)
+    bgr = np.repeat(np.where(view, value, 0).astype(np.uint8)[..., None], 3, axis=2)
+    white, _, _ = marking_masks(bgr, view, res, cfg, yellow=False)
+    away = view & ~cv2.dilate(line.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    apex = away & (rows >= h - 20)  # where the view is narrower than the disc
+    assert (white[apex] > 0).mean() < 0.01  # the floor is floor, up to the apex
+    assert (white[away] > 0).mean() < 0.002
+    assert (white[line & view] > 0).mean() > 0.95

@@ -46,10 +46,17 @@ def brightness_and_saturation(bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cv2.max(cv2.max(b, g), r), cv2.min(cv2.min(b, g), r)
 
 
-def local_background(value: np.ndarray, resolution: float, max_line_width: float) -> np.ndarray:
-    """Brightness with every stroke thinner than 2 x max_line_width opened away."""
+def local_background(value: np.ndarray, resolution: float, max_line_width: float, valid: np.ndarray | None = None) -> np.ndarray:
+    """Brightness with every stroke thinner than 2 x max_line_width opened away, measured on `valid` pixels only
+    (None: all): outside them (a BEV's unseen ground, black) the opening would take the dark fill for the floor
+    where no disc fits inside the view (the apex of a BEV's view), and call the whole floor there bright."""
     k = max(3, round(2 * max_line_width / resolution) | 1)
-    return cv2.morphologyEx(value, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    if valid is None or valid.all():
+        return cv2.morphologyEx(value, cv2.MORPH_OPEN, disc)
+    eroded = cv2.erode(np.where(valid, value, 255).astype(np.uint8), disc)  # the darkest valid pixel within the disc
+    eroded[~valid] = 0  # only discs centred in the view count: one mostly outside it could sit on a line's end alone
+    return cv2.dilate(eroded, disc)
 
 
 def white_marking_mask(
@@ -66,7 +73,7 @@ def marking_masks(
     """(white mask, yellow mask or None when not asked for, local background brightness): both colours pass the
     same contrast test against the local background; white is unsaturated, yellow saturated and of yellow hue."""
     value, vmin = brightness_and_saturation(bgr)
-    background = local_background(value, resolution, cfg.max_line_width)
+    background = local_background(value, resolution, cfg.max_line_width, valid)
     v = value.astype(np.float32)
     bright = v > np.float32(1.0 + cfg.contrast_threshold) * np.maximum(background, 8).astype(np.float32)
     bright &= valid
