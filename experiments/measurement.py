@@ -139,7 +139,7 @@ def paper_extractor(pipe: Pipeline) -> OnboardExtractor:
 
 def main(argv: Sequence[str] | None = None) -> None:
     args = parser(__doc__, "outputs/experiments/measurement").parse_args(argv)
-    tracks = TRACKS[:1] if args.smoke else TRACKS
+    tracks = TRACKS[:1] if args.smoke else (*TRACKS, *UNSEEN)
     amplitudes = (0.0, 1.5) if args.smoke else AMPLITUDES
     world = ("dataset.world.fps=3", "dataset.world.n_frames=12") if args.smoke else ("dataset.world.fps=3",)
     rows = []
@@ -154,7 +154,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         for m in (PINNED, FILTERED)
     }
     notes = (
-        "One registration from the true pose on every frame; success = position error < 5 cm and heading error < 2°. "
+        "One registration from the true pose on every frame; success = position error < 5 cm and heading error < 2°; "
+        "`trefoil` and `teardrop` were added after the mount estimation was developed. "
         "`filtered over frames`: the mount's prior is the robust tracker's, carried from frame to frame with its "
         "measured spread and rate (the pose prior stays weak). Estimating pitch and roll costs "
         f"{cost[FILTERED]:.2f} ms per frame over the fixed-mount registration the robust tracker's way, "
@@ -163,7 +164,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     write_table(table, args.out, "measurement", command("measurement.py", args), notes)
     plot(table, args.out / "measurement.png")
-    tracker = tracker_rows(args, tracks[:1] if args.smoke else (*tracks, *UNSEEN), world[1:] if args.smoke else ())
+    tracker = tracker_rows(args, tracks, world[1:] if args.smoke else ())
     tracker_notes = (
         "The robust tracker (`localizer=robust`, mount estimated) on whole laps at 10 fps: success = position error "
         "< 5 cm and heading error < 2° at each wobble amplitude of pitch and roll, and the drop from no wobble to ±1.5°. "
