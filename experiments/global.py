@@ -29,6 +29,7 @@ from common import command, parser, runs_dir, save_figure, spread_frames
 from lanebench.config import compose
 from lanebench.geometry import relative, wrap_angle
 from lanebench.localizers import FrameInput
+from lanebench.localizers.hypotheses import HypothesisSet
 from lanebench.pipeline import Pipeline, build_pipeline
 from lanebench.recording import Recording, load_recording
 from lanebench.splice import splice_recording
@@ -83,9 +84,27 @@ def drive(pipe: Pipeline, rec: Recording, motion: str, frames: range, start: np.
                 "truth_kept": near < POSITION_M,
                 "ms": est.register_time_s * 1e3,
                 "recoveries": loc.recoveries,
+                "rival_alike": rival_alike(loc.search, truth),
             }
         )
     return rows
+
+
+def rival_alike(search: HypothesisSet | None, truth: np.ndarray) -> bool:
+    """Whether the most probable hypothesis not at the truth sees what the truth would: the map itself does not tell
+    the two apart over the camera's view (at the last pruning margin), so no localizer could decide between them."""
+    if search is None:
+        return False
+    rivals = [
+        t
+        for t in search.tracks
+        if not (np.hypot(*(t.pose[:2] - truth[:2])) < POSITION_M and errors(t.pose, truth)[1] < HEADING_DEG)
+    ]
+    if not rivals:
+        return False
+    rival = min(rivals, key=lambda t: t.excess)
+    margin = search.margin if np.isfinite(search.margin) else search.defect_cost
+    return not search.tells_apart(truth, rival.pose, margin)
 
 
 def start_row(rows: list[dict]) -> dict:
@@ -102,6 +121,13 @@ def start_row(rows: list[dict]) -> dict:
         "truth among first hypotheses": bool(t.truth_kept.iloc[0]),
         # still searching after 10 frames: with the truth among the hypotheses left (the view is ambiguous), or without
         "ambiguous at 10": bool(len(t) >= WITHIN and t.status.iloc[WITHIN - 1] == "searching" and t.truth_kept.iloc[WITHIN - 1]),
+        # ambiguous at 10 and the best rival's view indistinguishable from the truth's on the map (a true symmetry)
+        "indistinguishable at 10": bool(
+            len(t) >= WITHIN
+            and t.status.iloc[WITHIN - 1] == "searching"
+            and t.truth_kept.iloc[WITHIN - 1]
+            and t.rival_alike.iloc[WITHIN - 1]
+        ),
         "truth dropped by 10": bool(
             len(t) >= WITHIN and t.status.iloc[WITHIN - 1] == "searching" and not t.truth_kept.iloc[WITHIN - 1]
         ),
@@ -185,6 +211,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             false_confidence_starts=("false confidence frames", lambda x: float((x > 0).mean())),
             truth_in_hypotheses=("truth among first hypotheses", "mean"),
             ambiguous_at_10=("ambiguous at 10", "mean"),
+            indistinguishable_at_10=("indistinguishable at 10", "mean"),
             truth_dropped_by_10=("truth dropped by 10", "mean"),
             hypotheses_median=("hypotheses at start", "median"),
             first_frame_ms=("first frame ms", "median"),
@@ -210,7 +237,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"init=global; correct = < {POSITION_M * 100:.0f} cm and < {HEADING_DEG:g}°; false confidence = a frame "
         f"claimed ok / degenerate more than {FALSE_M * 100:.0f} cm off; truth in hypotheses = the first frame's "
         "search kept a hypothesis within 5 cm of the true pose; ambiguous at 10 = still searching at the 10th frame "
-        "with the truth among the hypotheses left (rivals explain the view within the margin), truth dropped by 10 = "
+        "with the truth among the hypotheses left (rivals explain the view within the margin), indistinguishable at 10 = "
+        "ambiguous at 10 and the map shows the most probable rival the same paint in view as the truth (no localizer "
+        "can decide: the oval's and rectangle's 180° turn, the trefoil's 120°, an arc or a dash-run), truth dropped by 10 = "
         "still searching without it. Times: wall ms on one core of a shared, loaded machine. "
         f"Kidnap: {args.kidnaps} trials per track, 20 frames tracked from the true pose with odometry, then the "
         f"camera jumps a third of a lap on ({args.frames} frames more) while odometry keeps counting."

@@ -34,6 +34,7 @@ from scipy.stats import norm
 from lanebench.features.segment import grid_downsample
 from lanebench.geometry import transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
+from lanebench.localizers.expected import DetectionRate, ViewGrid
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
 from lanebench.localizers.motion import Motion, MotionModel, propagate
 from lanebench.localizers.mount import MountFilter
@@ -97,6 +98,8 @@ class HypothesisSet:
     tracks: list[Track] = field(default_factory=list)
     searches: int = 0
     search_time_s: float = 0.0
+    rate: DetectionRate = field(default_factory=DetectionRate)  # the camera's detection of map paint, measured
+    margin: float = float("nan")  # the last pruning margin (nan: no pruning yet)
     _previous_bev: np.ndarray | None = None
 
     @property
@@ -119,6 +122,19 @@ class HypothesisSet:
         return self.field.cost(np.zeros(n), np.zeros(n, bool))
 
     @cached_property
+    def view_grid(self) -> ViewGrid:
+        """The camera's visible ground in cells of half the gate: a map marking counts as seen when a camera point
+        lies within one cell of it (about the gate, as far as the field pairs a point with its marking)."""
+        return ViewGrid.of(self.loc.extractor.bev.spec, self.loc.extractor.roi, 0.5 * self.field.settings.gate)
+
+    @cached_property
+    def dash_cells(self) -> int:
+        """Grid cells one dash (or, without dashes, one lane width) of paint covers: what a map defect can hide."""
+        st = self.loc.lanemap.stats
+        length = st.dash_length if st.dash_length is not None else self.loc.lane_width
+        return int(np.ceil(length / self.view_grid.cell))
+
+    @cached_property
     def map_cloud(self) -> tuple[np.ndarray, np.ndarray]:
         """The map's own marking points and classes (world), thinned as the tracker thins its cloud."""
         lm = self.loc.lanemap
@@ -135,7 +151,7 @@ class HypothesisSet:
         inside &= (local[:, 1] >= spec.y_min) & (local[:, 1] <= spec.y_max)
         return local[inside], cls[inside]
 
-    def _tells_apart(self, a: np.ndarray, b: np.ndarray, margin: float) -> bool:
+    def tells_apart(self, a: np.ndarray, b: np.ndarray, margin: float) -> bool:
         """Whether the map itself tells poses `a` and `b` apart over the camera's view: each pose's own paint, put
         at the other, costs more than `margin` there. Where one view's paint fits at the other (the rectangle
         turned by 180 degrees, a dash-run along a straight), a difference in the camera's evidence can come from
@@ -182,10 +198,24 @@ class HypothesisSet:
     def _score(self, fits: list[Fit], pts: np.ndarray, cls: np.ndarray) -> list[float]:
         """Each fit's negative log posterior on the same points: those no hypothesis puts in an unknown map region
         (the search counts such points as fitting, so it picks poses that hide their misfits in glare; skipped
-        in one hypothesis's cost only, they made such a pose look better than the truth)."""
+        in one hypothesis's cost only, they made such a pose look better than the truth), plus the negative
+        information of the map paint in its view that the camera did not see (`expected`: the field alone favoured
+        poses whose map holds more paint in view, 5 m away, 20-25 of their 80 paint cells empty in the camera)."""
         common = np.logical_and.reduce([f.known for f in fits])
         p, c = pts[common], cls[common]
-        return [self.field.cost(*self.field.residuals(p, c, f.fit.state, jacobian=False)[:2]) + f.prior_cost for f in fits]
+        costs = [self.field.cost(*self.field.residuals(p, c, f.fit.state, jacobian=False)[:2]) + f.prior_cost for f in fits]
+        return [a + b for a, b in zip(costs, self._missed(fits, pts, costs), strict=True)]
+
+    def _missed(self, fits: list[Fit], pts: np.ndarray, costs: list[float]) -> list[float]:
+        """Each fit's cost of the map paint in view the camera left empty, at the detection rate measured so far,
+        on this frame at the pose the camera's points fit best (`costs`; the most paint explained would pick a
+        pose whose view holds little paint: 0.999, where the true pose misses 5 % of its paint cells)."""
+        grid, unknown = self.view_grid, self.loc.unknown if self.loc.settings.skip_unknown else None
+        camera = grid.occupied(pts)
+        seen = grid.seen(pts)
+        counts = [grid.counts(seen, camera, self._view(f.fit.pose)[0], f.fit.pose, unknown) for f in fits]
+        self.rate.add(counts[int(np.argmin(costs))])
+        return [k.missed * self.rate.miss_cost for k in counts]
 
     def _start(self, pts: np.ndarray, cls: np.ndarray, timestamp: float) -> None:
         """Search this frame's cloud (thinned as the search scores it), in the window (if any) and on the whole map,
@@ -293,12 +323,12 @@ class HypothesisSet:
         steps = np.diff(np.delete(diff, lead, axis=0), axis=1)  # frame-to-frame changes of the rivals' differences
         noise = MAD_TO_STD * float(np.median(np.abs(steps))) / np.sqrt(2.0)
         p = self.probability
-        margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))), self.defect_cost)
+        defect = max(self.defect_cost, self.dash_cells * self.rate.miss_cost)  # a dash too many or too few in the map
+        margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))), defect)
+        self.margin = margin
         worse = diff[:, -WINDOW:].mean(axis=1) > margin
         leader = self.tracks[lead].pose
-        self.tracks = [
-            t for t, w in zip(self.tracks, worse, strict=True) if not (w and self._tells_apart(leader, t.pose, margin))
-        ]
+        self.tracks = [t for t, w in zip(self.tracks, worse, strict=True) if not (w and self.tells_apart(leader, t.pose, margin))]
 
     def _weights(self) -> np.ndarray:
         excess = np.array([t.excess for t in self.tracks])
