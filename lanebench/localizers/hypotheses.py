@@ -211,9 +211,10 @@ class HypothesisSet:
         on this frame at the pose the camera's points fit best (`costs`; the most paint explained would pick a
         pose whose view holds little paint: 0.999, where the true pose misses 5 % of its paint cells)."""
         grid, unknown = self.view_grid, self.loc.unknown if self.loc.settings.skip_unknown else None
-        camera = grid.occupied(pts)
-        seen = grid.seen(pts)
-        counts = [grid.counts(seen, camera, self._view(f.fit.pose)[0], f.fit.pose, unknown) for f in fits]
+        counts = []
+        for f in fits:  # the points where the fit's pitch / roll puts them (a pitch error moves the far ones by cells)
+            cam = self.field.mount.apply(pts, f.fit.mount)
+            counts.append(grid.counts(grid.seen(cam), grid.occupied(cam), self._view(f.fit.pose)[0], f.fit.pose, unknown))
         self.rate.add(counts[int(np.argmin(costs))])
         return [k.missed * self.rate.miss_cost for k in counts]
 
