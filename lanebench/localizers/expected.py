@@ -40,18 +40,20 @@ class ViewGrid:
 
     spec: BevSpec
     cell: float
-    visible: np.ndarray  # (R, C) bool: cells wholly in the visible ground
+    visible: np.ndarray  # (R, C) bool: cells wholly in the visible ground, a cell away from its edge
     centres: np.ndarray  # (K, 2) vehicle-frame centres of the visible cells
 
     @classmethod
     def of(cls, spec: BevSpec, roi: np.ndarray, cell: float) -> ViewGrid:
-        """Cells of the BEV whose every pixel is in `roi` (the extractor's valid ground)."""
+        """Cells of the BEV whose every pixel, and every neighbour's, is in `roi` (the extractor's valid ground): a
+        marking the edge of the view cuts is seen in part or not at all (on the kidney, paint in the cells along
+        the view's right edge was missed in 80-100 % of frames at the true pose)."""
         rows, cols = np.nonzero(roi)
         g = cls._index(spec, cell, spec.pixel_to_vehicle(cols, rows))
         shape = cls._shape(spec, cell)
         count = np.zeros(shape, np.int64)
         np.add.at(count, (g[0], g[1]), 1)
-        visible = count >= np.floor(cell / spec.resolution) ** 2
+        visible = ndimage.binary_erosion(count >= np.floor(cell / spec.resolution) ** 2, NEIGHBOURS)
         i, j = np.nonzero(visible)
         centres = np.column_stack([spec.x_min + (i + 0.5) * cell, spec.y_min + (j + 0.5) * cell])
         return cls(spec, cell, visible, centres)
@@ -124,3 +126,20 @@ class DetectionRate:
     def miss_cost(self) -> float:
         """Negative log-likelihood ratio of an empty cell where the map shows paint, against one without paint."""
         return max(float(np.log((1.0 - self.false_alarm) / (1.0 - self.detection))), 0.0)
+
+
+def cells_covered(length: float, width: float, cell: float, spacing: float) -> int:
+    """The most grid cells of side `cell` a `length` x `width` marking (sampled every `spacing`, as the map's cloud is
+    thinned) covers, over its orientations and placements: what one dash the camera cannot see (worn, hidden) can
+    cost a true pose (12 cells for a 16 cm dash on 3.75 cm cells, not the 5 of its length along the grid)."""
+    along = np.arange(-length / 2, length / 2 + 1e-9, spacing)
+    across = np.arange(-width / 2, width / 2 + 1e-9, spacing)
+    paint = np.stack(np.meshgrid(along, across), axis=-1).reshape(-1, 2)
+    most = 0
+    for angle in np.arange(0.0, np.pi / 2 + 1e-9, spacing / length):  # the far end moves by one spacing a step
+        c, s = np.cos(angle), np.sin(angle)
+        turned = paint @ np.array([[c, s], [-s, c]])
+        for dx in np.arange(0.0, cell, spacing):
+            for dy in np.arange(0.0, cell, spacing):
+                most = max(most, len(np.unique(np.floor((turned + np.array([dx, dy])) / cell).astype(np.int64), axis=0)))
+    return most

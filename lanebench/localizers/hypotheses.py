@@ -34,7 +34,7 @@ from scipy.stats import norm
 from lanebench.features.segment import grid_downsample
 from lanebench.geometry import transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
-from lanebench.localizers.expected import DetectionRate, ViewGrid
+from lanebench.localizers.expected import DetectionRate, ViewGrid, cells_covered
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
 from lanebench.localizers.motion import Motion, MotionModel, propagate
 from lanebench.localizers.mount import MountFilter
@@ -129,10 +129,10 @@ class HypothesisSet:
 
     @cached_property
     def dash_cells(self) -> int:
-        """Grid cells one dash (or, without dashes, one lane width) of paint covers: what a map defect can hide."""
+        """Grid cells one dash (or, without dashes, one lane width) of paint can cover: what a map defect can hide."""
         st = self.loc.lanemap.stats
         length = st.dash_length if st.dash_length is not None else self.loc.lane_width
-        return int(np.ceil(length / self.view_grid.cell))
+        return cells_covered(length, st.marking_width, self.view_grid.cell, self.loc.cell)
 
     @cached_property
     def map_cloud(self) -> tuple[np.ndarray, np.ndarray]:
