@@ -11,6 +11,7 @@ true pose with odometry: frames until the jump is flagged (lost / searching), un
 
     python experiments/global.py            # 20 starts and 20 kidnaps per track (long)
     python experiments/global.py --starts 6 --kidnaps 6 --frames 30   # the reduced run
+    python experiments/global.py --tracks oval kidney --out /tmp/part   # some tracks' runs, tabled by a later full call
 """
 
 from __future__ import annotations
@@ -91,20 +92,14 @@ def drive(pipe: Pipeline, rec: Recording, motion: str, frames: range, start: np.
 
 
 def rival_alike(search: HypothesisSet | None, truth: np.ndarray) -> bool:
-    """Whether the most probable hypothesis not at the truth sees what the truth would: the map itself does not tell
-    the two apart over the camera's view (at the last pruning margin), so no localizer could decide between them."""
+    """Whether the most probable hypothesis not at the truth sees what the truth would: the map's paint in the two
+    views differs by less than one dash missing (HypothesisSet.defect_cost), so no localizer could decide."""
     if search is None:
         return False
-    rivals = [
-        t
-        for t in search.tracks
-        if not (np.hypot(*(t.pose[:2] - truth[:2])) < POSITION_M and errors(t.pose, truth)[1] < HEADING_DEG)
-    ]
+    rivals = [t for t in search.tracks if not all(np.less(errors(t.pose, truth), (POSITION_M, HEADING_DEG)))]
     if not rivals:
         return False
-    rival = min(rivals, key=lambda t: t.excess)
-    margin = search.margin if np.isfinite(search.margin) else search.defect_cost
-    return not search.tells_apart(truth, rival.pose, margin)
+    return not search.tells_apart(truth, min(rivals, key=lambda t: t.excess).pose, search.defect_cost)
 
 
 def start_row(rows: list[dict]) -> dict:
@@ -158,11 +153,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--starts", type=int, default=20, help="start frames per track")
     p.add_argument("--kidnaps", type=int, default=20, help="kidnap trials per track")
     p.add_argument("--frames", type=int, default=40, help="frames per start / after each jump")
+    p.add_argument("--tracks", nargs="+", default=None, help="only these tracks (their runs are kept for a later full run)")
     args = p.parse_args(argv)
     if args.smoke:
         args.starts, args.kidnaps, args.frames = 2, 2, 8
     runs = runs_dir(args, "global")
     tracks = (TRACKS[0], *UNSEEN) if args.smoke else TRACKS + UNSEEN
+    tracks = tuple(args.tracks) if args.tracks else tracks
     starts, kidnaps = [], []
     for track in tracks:
         pipe = build_pipeline(compose(["localizer=robust", f"dataset.world.track={track}", "logging.progress=false"]))
@@ -238,7 +235,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"claimed ok / degenerate more than {FALSE_M * 100:.0f} cm off; truth in hypotheses = the first frame's "
         "search kept a hypothesis within 5 cm of the true pose; ambiguous at 10 = still searching at the 10th frame "
         "with the truth among the hypotheses left (rivals explain the view within the margin), indistinguishable at 10 = "
-        "ambiguous at 10 and the map shows the most probable rival the same paint in view as the truth (no localizer "
+        "ambiguous at 10 and the map shows the most probable rival the same paint in view as the truth, give or take one "
+        "dash (no localizer "
         "can decide: the oval's and rectangle's 180° turn, the trefoil's 120°, an arc or a dash-run), truth dropped by 10 = "
         "still searching without it. Times: wall ms on one core of a shared, loaded machine. "
         f"Kidnap: {args.kidnaps} trials per track, 20 frames tracked from the true pose with odometry, then the "

@@ -99,7 +99,6 @@ class HypothesisSet:
     searches: int = 0
     search_time_s: float = 0.0
     rate: DetectionRate = field(default_factory=DetectionRate)  # the camera's detection of map paint, measured
-    margin: float = float("nan")  # the last pruning margin (nan: no pruning yet)
     _previous_bev: np.ndarray | None = None
 
     @property
@@ -326,7 +325,6 @@ class HypothesisSet:
         p = self.probability
         defect = max(self.defect_cost, self.dash_cells * self.rate.miss_cost)  # a dash too many or too few in the map
         margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))), defect)
-        self.margin = margin
         worse = diff[:, -WINDOW:].mean(axis=1) > margin
         leader = self.tracks[lead].pose
         self.tracks = [t for t, w in zip(self.tracks, worse, strict=True) if not (w and self.tells_apart(leader, t.pose, margin))]
