@@ -9,7 +9,7 @@ import numpy as np
 
 from lanebench.camera import BevSpec
 from lanebench.features.aerial import UnknownRegions
-from lanebench.localizers.expected import DetectionRate, ViewGrid
+from lanebench.localizers.expected import DetectionRate, ViewGrid, cells_covered
 from lanebench.recording import MapInfo
 
 SPEC = BevSpec(x_min=0.15, x_max=1.5, y_min=-0.75, y_max=0.75, resolution=0.005)
@@ -29,7 +29,8 @@ def grid() -> ViewGrid:
 
 def test_missed_map_paint_makes_the_rival_cost_more() -> None:
     """The camera sees one line; the truth's map shows that line, the rival's map that line and a second one the
-    camera did not see: the rival misses every cell of the second line, the truth none, so its cost is higher."""
+    camera did not see: the rival misses every cell of the second line, the truth none, so its cost is higher, by
+    more than one dash's worth of cells."""
     g = grid()
     camera = line(0.0) + np.array([0.0, 0.004])  # a few millimetres of misregistration stay seen
     seen, occupied = g.seen(camera), g.occupied(camera)
@@ -40,7 +41,9 @@ def test_missed_map_paint_makes_the_rival_cost_more() -> None:
     rate = DetectionRate()
     rate.add(truth)
     assert rate.detection > 0.95 and rate.false_alarm < 0.01
-    assert rival.missed * rate.miss_cost > truth.missed * rate.miss_cost + 30 * 3.0
+    free = cells_covered(0.16, 0.028, CELL, 0.014)  # one dash the camera cannot see is forgiven (HypothesisSet)
+    assert 5 <= free < 20
+    assert max(rival.missed - free, 0) * rate.miss_cost > max(truth.missed - free, 0) * rate.miss_cost + 10 * 3.0
 
 
 def test_paint_in_unknown_regions_costs_nothing() -> None:

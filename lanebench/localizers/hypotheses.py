@@ -128,7 +128,8 @@ class HypothesisSet:
 
     @cached_property
     def dash_cells(self) -> int:
-        """Grid cells one dash (or, without dashes, one lane width) of paint can cover: what a map defect can hide."""
+        """Grid cells one dash (or, without dashes, one lane width) of paint can cover: what a dash the camera
+        cannot see leaves empty."""
         st = self.loc.lanemap.stats
         length = st.dash_length if st.dash_length is not None else self.loc.lane_width
         return cells_covered(length, st.marking_width, self.view_grid.cell, self.loc.cell)
@@ -206,16 +207,19 @@ class HypothesisSet:
         return [a + b for a, b in zip(costs, self._missed(fits, pts, costs), strict=True)]
 
     def _missed(self, fits: list[Fit], pts: np.ndarray, costs: list[float]) -> list[float]:
-        """Each fit's cost of the map paint in view the camera left empty, at the detection rate measured so far,
-        on this frame at the pose the camera's points fit best (`costs`; the most paint explained would pick a
-        pose whose view holds little paint: 0.999, where the true pose misses 5 % of its paint cells)."""
+        """Each fit's cost of the map paint in view the camera left empty beyond the cells one dash covers, at the
+        detection rate measured so far, on this frame at the pose the camera's points fit best (`costs`; the most
+        paint explained would pick a pose whose view holds little paint: 0.999, where the true pose misses 5 % of
+        its paint cells). One dash the camera cannot see (worn, hidden, at the view's edge) is free, as the margin
+        forgives one dash missing from the map: a true pose on the kidney missed 10 cells of a hidden dash, and
+        3-10 cells are missed at every pose of the synthetic world, noise that only slowed the pruning."""
         grid, unknown = self.view_grid, self.loc.unknown if self.loc.settings.skip_unknown else None
         counts = []
         for f in fits:  # the points where the fit's pitch / roll puts them (a pitch error moves the far ones by cells)
             cam = self.field.mount.apply(pts, f.fit.mount)
             counts.append(grid.counts(grid.seen(cam), grid.occupied(cam), self._view(f.fit.pose)[0], f.fit.pose, unknown))
         self.rate.add(counts[int(np.argmin(costs))])
-        return [k.missed * self.rate.miss_cost for k in counts]
+        return [max(k.missed - self.dash_cells, 0) * self.rate.miss_cost for k in counts]
 
     def _start(self, pts: np.ndarray, cls: np.ndarray, timestamp: float) -> None:
         """Search this frame's cloud (thinned as the search scores it), in the window (if any) and on the whole map,
@@ -323,8 +327,7 @@ class HypothesisSet:
         steps = np.diff(np.delete(diff, lead, axis=0), axis=1)  # frame-to-frame changes of the rivals' differences
         noise = MAD_TO_STD * float(np.median(np.abs(steps))) / np.sqrt(2.0)
         p = self.probability
-        defect = max(self.defect_cost, self.dash_cells * self.rate.miss_cost)  # a dash too many or too few in the map
-        margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))), defect)
+        margin = max(float(norm.ppf(p)) * noise, float(np.log(p / (1 - p))), self.defect_cost)
         worse = diff[:, -WINDOW:].mean(axis=1) > margin
         leader = self.tracks[lead].pose
         self.tracks = [t for t, w in zip(self.tracks, worse, strict=True) if not (w and self.tells_apart(leader, t.pose, margin))]
