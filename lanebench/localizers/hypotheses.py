@@ -9,7 +9,8 @@ depends on where the hypothesis puts it; one shared, never-updated filter let a 
 unknown map regions skipped at its own pose. Its evidence is the frame's negative log posterior (field
 cost + prior cost: the prior cost is what punishes a hypothesis whose motion disagrees with its view),
 computed for every hypothesis on the same points: those that no hypothesis puts in an unknown region (a
-pose that hides its misfits in glare otherwise looks better than the truth). Per frame each hypothesis
+pose that hides its misfits in glare otherwise looks better than the truth), plus the negative information of
+the map paint in its view that the camera left empty (`expected`). Per frame each hypothesis
 keeps its cost above the frame's best. A hypothesis dies when its markings stop fitting (the health
 monitor's fit fraction) or when its cost above the leader, averaged over the last WINDOW frames (the
 current view: consecutive frames see the same paint, so they are not independent evidence, and frames
