@@ -11,6 +11,7 @@ true pose with odometry: frames until the jump is flagged (lost / searching), un
 
     python experiments/global.py            # 20 starts and 20 kidnaps per track (long)
     python experiments/global.py --starts 6 --kidnaps 6 --frames 30   # the reduced run
+    python experiments/global.py --tracks oval kidney --out /tmp/part   # some tracks' runs, tabled by a later full call
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from common import command, parser, runs_dir, save_figure, spread_frames
 from lanebench.config import compose
 from lanebench.geometry import relative, wrap_angle
 from lanebench.localizers import FrameInput
+from lanebench.localizers.hypotheses import HypothesisSet
 from lanebench.pipeline import Pipeline, build_pipeline
 from lanebench.recording import Recording, load_recording
 from lanebench.splice import splice_recording
@@ -83,9 +85,21 @@ def drive(pipe: Pipeline, rec: Recording, motion: str, frames: range, start: np.
                 "truth_kept": near < POSITION_M,
                 "ms": est.register_time_s * 1e3,
                 "recoveries": loc.recoveries,
+                "rival_alike": rival_alike(loc.search, truth),
             }
         )
     return rows
+
+
+def rival_alike(search: HypothesisSet | None, truth: np.ndarray) -> bool:
+    """Whether the most probable hypothesis not at the truth sees what the truth would: the map's paint in the two
+    views differs by less than one dash missing (HypothesisSet.defect_cost), so no localizer could decide."""
+    if search is None:
+        return False
+    rivals = [t for t in search.tracks if not all(np.less(errors(t.pose, truth), (POSITION_M, HEADING_DEG)))]
+    if not rivals:
+        return False
+    return not search.tells_apart(truth, min(rivals, key=lambda t: t.excess).pose, search.defect_cost)
 
 
 def start_row(rows: list[dict]) -> dict:
@@ -102,6 +116,13 @@ def start_row(rows: list[dict]) -> dict:
         "truth among first hypotheses": bool(t.truth_kept.iloc[0]),
         # still searching after 10 frames: with the truth among the hypotheses left (the view is ambiguous), or without
         "ambiguous at 10": bool(len(t) >= WITHIN and t.status.iloc[WITHIN - 1] == "searching" and t.truth_kept.iloc[WITHIN - 1]),
+        # ambiguous at 10 and the best rival's view indistinguishable from the truth's on the map (a true symmetry)
+        "indistinguishable at 10": bool(
+            len(t) >= WITHIN
+            and t.status.iloc[WITHIN - 1] == "searching"
+            and t.truth_kept.iloc[WITHIN - 1]
+            and t.rival_alike.iloc[WITHIN - 1]
+        ),
         "truth dropped by 10": bool(
             len(t) >= WITHIN and t.status.iloc[WITHIN - 1] == "searching" and not t.truth_kept.iloc[WITHIN - 1]
         ),
@@ -132,11 +153,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--starts", type=int, default=20, help="start frames per track")
     p.add_argument("--kidnaps", type=int, default=20, help="kidnap trials per track")
     p.add_argument("--frames", type=int, default=40, help="frames per start / after each jump")
+    p.add_argument("--tracks", nargs="+", default=None, help="only these tracks (their runs are kept for a later full run)")
     args = p.parse_args(argv)
     if args.smoke:
         args.starts, args.kidnaps, args.frames = 2, 2, 8
     runs = runs_dir(args, "global")
     tracks = (TRACKS[0], *UNSEEN) if args.smoke else TRACKS + UNSEEN
+    tracks = tuple(args.tracks) if args.tracks else tracks
     starts, kidnaps = [], []
     for track in tracks:
         pipe = build_pipeline(compose(["localizer=robust", f"dataset.world.track={track}", "logging.progress=false"]))
@@ -185,6 +208,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             false_confidence_starts=("false confidence frames", lambda x: float((x > 0).mean())),
             truth_in_hypotheses=("truth among first hypotheses", "mean"),
             ambiguous_at_10=("ambiguous at 10", "mean"),
+            indistinguishable_at_10=("indistinguishable at 10", "mean"),
             truth_dropped_by_10=("truth dropped by 10", "mean"),
             hypotheses_median=("hypotheses at start", "median"),
             first_frame_ms=("first frame ms", "median"),
@@ -210,7 +234,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"init=global; correct = < {POSITION_M * 100:.0f} cm and < {HEADING_DEG:g}°; false confidence = a frame "
         f"claimed ok / degenerate more than {FALSE_M * 100:.0f} cm off; truth in hypotheses = the first frame's "
         "search kept a hypothesis within 5 cm of the true pose; ambiguous at 10 = still searching at the 10th frame "
-        "with the truth among the hypotheses left (rivals explain the view within the margin), truth dropped by 10 = "
+        "with the truth among the hypotheses left (rivals explain the view within the margin), indistinguishable at 10 = "
+        "ambiguous at 10 and the map shows the most probable rival the same paint in view as the truth, give or take one "
+        "dash (no localizer "
+        "can decide: the oval's and rectangle's 180° turn, the trefoil's 120°, an arc or a dash-run), truth dropped by 10 = "
         "still searching without it. Times: wall ms on one core of a shared, loaded machine. "
         f"Kidnap: {args.kidnaps} trials per track, 20 frames tracked from the true pose with odometry, then the "
         f"camera jumps a third of a lap on ({args.frames} frames more) while odometry keeps counting."
