@@ -8,8 +8,10 @@ original place, so the default recording's frames localize on it unchanged. The 
 $LANEBENCH_CACHE/map_scale/ (frames linked, not copied). Every (size, localizer) is measured in a fresh
 subprocess: set-up = loading the recording and building every map-wide structure the localizer uses (aerial
 extraction, LaneMap for the robust tracker) with an empty map cache, then again in a new subprocess that finds
-them in the cache; peak memory = the first subprocess's maximum resident set, then the
-median ms per frame (extraction + localizer update, frames decoded before timing) over the first frames.
+them in the cache; peak memory = the first subprocess's maximum resident set at the end of the set-up, then the
+median ms per frame (extraction + localizer update, frames decoded before timing) over the first frames, and the
+median CPU ms per frame against the same localizer on today's map run in the same subprocess, frames interleaved
+(the ratio a busy machine cannot skew, unlike rows measured minutes apart).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -80,44 +83,84 @@ def cpu_seconds() -> float:
     return time.process_time()
 
 
-def measure(root: Path, localizer: str, frames: int, cache: Path) -> dict[str, float]:
+def measure(root: Path, localizer: str, frames: int, cache: Path, today: Path | None = None) -> dict[str, float]:
     """Set-up seconds (wall and CPU), per-frame ms and peak MB of one localizer on one recording, with the map
-    cache in `cache` (run in a child process)."""
-    from lanebench.app import _odometry_step, initial_pose
+    cache in `cache` (run in a child process). With `today` (the original recording), the same localizer on it runs
+    in the same process, frames interleaved ten by ten, for a per-frame ratio that the machine's load cannot skew."""
     from lanebench.config import compose
-    from lanebench.localizers import FrameInput
     from lanebench.pipeline import build_pipeline
 
+    def set_up(recording: Path, cache_dir: Path) -> tuple[Any, Any]:
+        overrides = ["dataset=folder", f"dataset.path={recording}", f"dataset.cache_dir={cache_dir}", f"localizer={localizer}"]
+        pipe = build_pipeline(compose([*overrides, "logging.rerun=false"]))
+        return pipe, pipe.make_localizer()  # the robust tracker builds the LaneMap here
+
     t0, c0 = time.perf_counter(), cpu_seconds()
-    overrides = ["dataset=folder", f"dataset.path={root}", f"dataset.cache_dir={cache}", f"localizer={localizer}"]
-    cfg = compose([*overrides, "logging.rerun=false"])
-    pipe = build_pipeline(cfg)
-    loc = pipe.make_localizer()  # the robust tracker builds the LaneMap here
+    big = set_up(root, cache)
     setup, setup_cpu = time.perf_counter() - t0, cpu_seconds() - c0
-    rec = pipe.recording
-    images = [rec.image(i) for i in range(min(frames, len(rec)))]
-    loc.start(initial_pose(rec, cfg.localizer))
-    times, cpu, errors = [], [], []
-    for i, image in enumerate(images):
-        t, c = time.perf_counter(), cpu_seconds()
-        feats = pipe.extractor.extract(image)
-        est = loc.update(FrameInput(i, float(rec.timestamps[i]), feats, _odometry_step(rec, i)))
-        times.append(time.perf_counter() - t)
-        cpu.append(cpu_seconds() - c)
-        errors.append(float(np.hypot(*(est.pose[:2] - pipe.truth(i)[:2]))))
-    return {
+    peak = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    runs = {"big": Run(*big, frames)}
+    if today is not None and frames:
+        with tempfile.TemporaryDirectory() as small_cache:
+            runs["today"] = Run(*set_up(today, Path(small_cache)), frames)
+    for block in range(0, frames, 10):
+        for run in runs.values():
+            run.frames(range(block, min(block + 10, frames)))
+    out = {
         "setup_s": setup,
         "setup_cpu_s": setup_cpu,
-        "ms_per_frame": 1e3 * float(np.median(times)) if times else float("nan"),
-        "cpu_ms_per_frame": 1e3 * float(np.mean(cpu)) if cpu else float("nan"),
-        "peak_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
-        "median_error_m": float(np.median(errors)) if errors else float("nan"),
+        "ms_per_frame": runs["big"].median_ms(),
+        "cpu_ms_per_frame": runs["big"].mean_cpu_ms(),
+        "peak_mb": peak,
+        "median_error_m": float(np.median(runs["big"].errors)) if frames else float("nan"),
     }
+    if "today" in runs:
+        out["cpu_ratio_side_by_side"] = runs["big"].median_cpu_ms() / runs["today"].median_cpu_ms()
+    return out
 
 
-def child(root: Path, localizer: str, frames: int, cache: str) -> dict[str, float]:
+class Run:
+    """One localizer stepping through the first frames of its recording (decoded before timing)."""
+
+    def __init__(self, pipe: Any, loc: Any, frames: int) -> None:
+        from lanebench.app import initial_pose
+
+        self.pipe, self.loc = pipe, loc
+        rec = pipe.recording
+        self.images = [rec.image(i) for i in range(min(frames, len(rec)))]
+        loc.start(initial_pose(rec, pipe.cfg.localizer))
+        self.times: list[float] = []
+        self.cpu: list[float] = []
+        self.errors: list[float] = []
+
+    def frames(self, indices: range) -> None:
+        from lanebench.app import _odometry_step
+        from lanebench.localizers import FrameInput
+
+        rec = self.pipe.recording
+        for i in indices:
+            if i >= len(self.images):
+                return
+            t, c = time.perf_counter(), cpu_seconds()
+            feats = self.pipe.extractor.extract(self.images[i])
+            est = self.loc.update(FrameInput(i, float(rec.timestamps[i]), feats, _odometry_step(rec, i)))
+            self.times.append(time.perf_counter() - t)
+            self.cpu.append(cpu_seconds() - c)
+            self.errors.append(float(np.hypot(*(est.pose[:2] - self.pipe.truth(i)[:2]))))
+
+    def median_ms(self) -> float:
+        return 1e3 * float(np.median(self.times)) if self.times else float("nan")
+
+    def mean_cpu_ms(self) -> float:
+        return 1e3 * float(np.mean(self.cpu)) if self.cpu else float("nan")
+
+    def median_cpu_ms(self) -> float:
+        return 1e3 * float(np.median(self.cpu)) if self.cpu else float("nan")
+
+
+def child(root: Path, localizer: str, frames: int, cache: str, today: Path | None = None) -> dict[str, float]:
     """measure() in a fresh interpreter (its peak memory is its own)."""
-    cmd = [sys.executable, __file__, "--frames", str(frames), "--child", str(root), localizer, cache]
+    cmd = [sys.executable, __file__, "--frames", str(frames), "--child", str(root), localizer, cache, str(today or "")]
     done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, check=False)
     if done.returncode != 0:
         raise SystemExit(f"{localizer} on {root} failed:\n{done.stderr[-2000:]}")
@@ -130,10 +173,11 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--format", choices=("png", "tif"), default="png", help="the large maps' image format")
     parser.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
-    parser.add_argument("--child", nargs=3, metavar=("ROOT", "LOCALIZER", "CACHE"), help=argparse.SUPPRESS)
+    parser.add_argument("--child", nargs=4, metavar=("ROOT", "LOCALIZER", "CACHE", "TODAY"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        print(json.dumps(measure(Path(args.child[0]), args.child[1], args.frames, Path(args.child[2]))))
+        today = Path(args.child[3]) if args.child[3] else None
+        print(json.dumps(measure(Path(args.child[0]), args.child[1], args.frames, Path(args.child[2]), today)))
         return
 
     source = default_recording()
@@ -145,15 +189,17 @@ def main() -> None:
         h, w = info.height, info.width
         for name in LOCALIZERS:
             with tempfile.TemporaryDirectory() as fresh:  # cold: an empty map cache; warm: the same cache again
-                cold = child(root, name, args.frames, fresh)
+                cold = child(root, name, args.frames, fresh, None if root == source else source)
                 warm = child(root, name, 0, fresh)
             size = {"map px": f"{w} x {h} {info.image.suffix[1:]}", "Mpx": w * h / 1e6, "localizer": name}
             rows.append({**size, **cold, "cached_setup_s": warm["setup_s"]})
             print(rows[-1], flush=True)
     table = pd.DataFrame(rows)
-    small = table.groupby("localizer")["cpu_ms_per_frame"].transform("first")
-    table["CPU ms vs today"] = table["cpu_ms_per_frame"] / small
+    if "cpu_ratio_side_by_side" not in table:
+        table["cpu_ratio_side_by_side"] = np.nan
+    table["cpu_ratio_side_by_side"] = table["cpu_ratio_side_by_side"].fillna(1.0)  # today's own rows
     names = {"setup_s": "set-up s", "setup_cpu_s": "set-up CPU s", "cached_setup_s": "set-up s, cached", "peak_mb": "peak MB"}
+    names["cpu_ratio_side_by_side"] = "median CPU ms vs today, side by side"
     frame = {"ms_per_frame": "ms / frame", "cpu_ms_per_frame": "CPU ms / frame", "median_error_m": "median error m"}
     table = table.rename(columns={**names, **frame})
     text = table.to_markdown(index=False, floatfmt=".3g")
@@ -166,7 +212,8 @@ def main() -> None:
         " one subprocess per row (cold: empty map cache; 'cached': a second subprocess on the cache the first filled)."
         " Targets at 20000 x 20000: set-up < 60 s, peak < 4000 MB, ms / frame within 1.2x of today."
         " Wall times are inflated by the machine's load; CPU seconds (all threads of the process;"
-        " per frame: the mean) are the comparable numbers."
+        " per frame: the mean) are the comparable numbers, and the side-by-side ratio the per-frame target's:"
+        " today's map in the same subprocess, frames interleaved ten by ten."
         f" Load average at the end: {load} (2 cores, shared with other jobs).\n\n"
     )
     print(text)

@@ -432,7 +432,9 @@ class LaneMap:
                 normal[open_end] = _ridge_normals(np.column_stack([cols, rows]), np.flatnonzero(open_end), 4.0 * w_mark)
             return _table(classes.shape, info, rows, cols, normal, band_px, open_end)
 
-        tables: dict[int, NearestTable] = {c: table(*ridges[c]) for c in LineClass}
+        # the largest table first, while the least else is held: its build's transient sets the set-up's peak memory
+        by_size = sorted(LineClass, key=lambda c: -len(ridges[c][0]))
+        tables: dict[int, NearestTable] = {c: table(*ridges[c]) for c in by_size}
         kept_yellow = np.zeros(marking_mask.shape, bool)
         if is_yellow.any():
             for r0, r1, offset, lab in comps.strips:
