@@ -205,7 +205,7 @@ class _Components:
         return cls(area, perim, cut, edge, sc, sr, strips)
 
 
-def _blocks(shape: tuple[int, ...], side: int, halo: int) -> Iterator[tuple[slice, slice, slice, slice]]:
+def blocks(shape: tuple[int, ...], side: int, halo: int) -> Iterator[tuple[slice, slice, slice, slice]]:
     """(window rows, window cols, core rows, core cols within the window) of side x side blocks grown by `halo`."""
     h, w = shape[:2]
     for r in range(0, h, side):
@@ -225,7 +225,7 @@ def _ridges(classes: np.ndarray, sigma_px: float) -> dict[LineClass, tuple[np.nd
     order, computed block by block with a halo wider than the normals' smoothing (same values as whole)."""
     halo = 2 * (int(np.ceil(4 * sigma_px)) + 1) + 4  # two Gaussian blurs of radius 4 sigma and a 3x3 Sobel
     found: dict[LineClass, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {c: [] for c in LineClass}
-    for wr, wc, cr, cc in _blocks(classes.shape, 2 * BLOCK, halo):
+    for wr, wc, cr, cc in blocks(classes.shape, 2 * BLOCK, halo):
         win = classes[wr, wc]
         if not (win[cr, cc] >= 0).any():
             continue
@@ -252,7 +252,7 @@ def _near(mask: np.ndarray | None, rows: np.ndarray, cols: np.ndarray, radius_px
     if mask is None or not len(rows) or not mask.any():
         return out
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1,) * 2)
-    for wr, wc, cr, cc in _blocks(mask.shape, BLOCK, radius_px):
+    for wr, wc, cr, cc in blocks(mask.shape, BLOCK, radius_px):
         win = mask[wr, wc]
         if not win.any():
             continue
@@ -291,7 +291,7 @@ def _table(
         side = TILE * -(-max(h, w) // TILE) if whole else BLOCK
         halo = 0 if whole else int(np.ceil(1.05 * band_px)) + 2  # the 5x5 chamfer distance is within 2 % of L2
         starts = np.searchsorted(rows, np.arange(h + 1))  # ridge pixels of rows [a, b): starts[a]:starts[b]
-        for wr, wc, cr, cc in _blocks(shape, side, halo):
+        for wr, wc, cr, cc in blocks(shape, side, halo):
             idx = np.arange(starts[wr.start], starts[wr.stop])
             idx = idx[(cols[idx] >= wc.start) & (cols[idx] < wc.stop)]
             if not len(idx):

@@ -25,7 +25,7 @@ from lanebench.features.segment import (
     voxel_downsample,
     wide_strokes,
 )
-from lanebench.lanemap import Colour, check_colours
+from lanebench.lanemap import Colour, blocks, check_colours
 from lanebench.recording import MapInfo
 
 
@@ -156,14 +156,12 @@ def extract_aerial_windows(window: WindowReader, info: MapInfo, cfg: AerialSetti
     # they take no memory
     mask, glare, yellow = (np.zeros((h, w), np.uint8) for _ in range(3))
     unknown, unseen = (np.zeros((h, w), bool) for _ in range(2))
-    for r in range(0, h, block):
-        for c in range(0, w, block):
-            r0, r1, c0, c1 = max(r - halo, 0), min(r + block + halo, h), max(c - halo, 0), min(c + block + halo, w)
-            core = np.s_[r - r0 : min(r + block, h) - r0, c - c0 : min(c + block, w) - c0]
-            m, g, u, wide, y = _extract_window(*window(r0, r1, c0, c1), info.resolution, cfg)
-            for out, part in zip((mask, glare, unknown, unseen, yellow), (m, g, u, cv2.bitwise_or(u, wide), y), strict=True):
-                if part[core].any():
-                    out[r : r + block, c : c + block] = part[core]
+    for wr, wc, cr, cc in blocks((h, w), block, halo):
+        m, g, u, wide, y = _extract_window(*window(wr.start, wr.stop, wc.start, wc.stop), info.resolution, cfg)
+        target = np.s_[wr.start + cr.start : wr.start + cr.stop, wc.start + cc.start : wc.start + cc.stop]
+        for out, part in zip((mask, glare, unknown, unseen, yellow), (m, g, u, cv2.bitwise_or(u, wide), y), strict=True):
+            if part[cr, cc].any():
+                out[target] = part[cr, cc]
     pts = []
     for r in range(0, h, block):  # row-major, as np.nonzero of the whole mask
         rows, cols = np.nonzero(mask[r : r + block])
@@ -195,9 +193,7 @@ def estimate_marking_width(
     loose = replace(cfg, segmentation=replace(cfg.segmentation, max_line_width=lane_width / 2))
     max_width_px = loose.segmentation.max_line_width / res
     with_white, with_yellow = (c.name.lower() in cfg.colours for c in (Colour.WHITE, Colour.YELLOW))
-    h, w = info.height, info.width
-    halo = _reach(loose, res)
-    grid = [(r, c) for r in range(0, h, block) for c in range(0, w, block)]
+    grid = list(blocks((info.height, info.width), block, _reach(loose, res)))
     spread = np.unique(np.linspace(0, len(grid) - 1, min(windows, len(grid))).round().astype(int))
     order = [grid[i] for i in spread] + [grid[i] for i in np.setdiff1d(np.arange(len(grid)), spread)]
     blobs: list[list[tuple[np.ndarray, np.ndarray]]] = [[], []]  # per colour: (area, perimeter) of each block's blobs
@@ -211,17 +207,15 @@ def estimate_marking_width(
                 out += [] if width is None else [width * res]
         return out
 
-    for k, (r, c) in enumerate(order):
+    for k, (wr, wc, cr, cc) in enumerate(order):
         if k >= len(spread) and widths():
             break
-        r0, r1, c0, c1 = max(r - halo, 0), min(r + block + halo, h), max(c - halo, 0), min(c + block + halo, w)
-        core = np.s_[r - r0 : min(r + block, h) - r0, c - c0 : min(c + block, w) - c0]
-        bgr, valid = window(r0, r1, c0, c1)
+        bgr, valid = window(wr.start, wr.stop, wc.start, wc.stop)
         inside = np.ones(bgr.shape[:2], bool) if valid is None else valid
         white, yellow, _ = marking_masks(bgr, inside, res, loose.segmentation, yellow=with_yellow)
         for found, mask in zip(blobs, (white if with_white else None, yellow), strict=True):
             if mask is not None:
-                _, area, perimeter = component_shapes(np.ascontiguousarray(remove_wide_strokes(mask, max_width_px)[core]))
+                _, area, perimeter = component_shapes(np.ascontiguousarray(remove_wide_strokes(mask, max_width_px)[cr, cc]))
                 if len(area) > 1:
                     found.append((area[1:], perimeter[1:]))
     found = widths()
