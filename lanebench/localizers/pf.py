@@ -49,7 +49,7 @@ from lanebench.lanemap import LaneMap, LineClass
 from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, composition_jacobians, step_covariance
 from lanebench.localizers.mount import MountFilter
-from lanebench.localizers.robust import RobustSettings, marking_points, weakest_std
+from lanebench.localizers.robust import RobustSettings, marking_points
 from lanebench.registration.field import (
     FieldFit,
     FieldRegistration,
@@ -486,7 +486,7 @@ class ParticleFilter:
         pose, cov = post.mean, post.covariance
         if fit is not None and s.refine:
             pose, cov = fit.pose, fit.covariance[:3, :3]
-        degeneracy = weakest_std(fit.information, lever) if fit is not None else float("inf")
+        degeneracy = self.field.weakest_std(pts, cls, fit, lever) if fit is not None else float("inf")
         e, inlier, _ = self.field.residuals(moved, cls, np.r_[pose, 0.0, 0.0], jacobian=False)
         fitness = float(inlier.mean())
         if searching:

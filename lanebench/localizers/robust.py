@@ -276,7 +276,8 @@ class RobustLocalizer:
             best = fits[chosen]
         cov = best.covariance[:3, :3]  # the mount was free in the fit: its uncertainty is in the pose's marginal
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
-        status, degeneracy = self._health(best, cov, innovation, lever)
+        degeneracy = self.field.weakest_std(pts, cls, best, lever)
+        status = self._health(best, cov, innovation, degeneracy)
         self._pose, self._cov = best.pose, cov
         weak = self._weak_pose_information()
         pinned = self.field.observable_mount(pts, cls, fits[0].state, weak) if seen is not None else None
@@ -377,7 +378,7 @@ class RobustLocalizer:
         self.mount_filter = winner.mount
         self._previous_bev = frame.features.bev
         lever = float(np.sqrt(np.mean(np.sum(est.view.source_vehicle**2, axis=1))))
-        est.status, _ = self._health(winner.fit, winner.cov, 0.0, lever)
+        est.status = self._health(winner.fit, winner.cov, 0.0, weakest_std(winner.fit.information, lever))
         self._fit_ok = winner.fit.inlier_fraction if est.status != "lost" else 0.0
         est.covariance = winner.cov.copy()
         est.numbers.update(covariance_columns(winner.cov))
@@ -408,18 +409,18 @@ class RobustLocalizer:
         spread = cov_pred - fit.covariance[:3, :3]  # covariance of the correction
         return float(d @ np.linalg.pinv(spread, rcond=1e-9, hermitian=True) @ d)
 
-    def _health(self, fit: FieldFit, cov: np.ndarray, innovation: float, lever: float) -> tuple[str, float]:
-        """(status, std in metres of the markings' own pose fix along its weakest direction).
+    def _health(self, fit: FieldFit, cov: np.ndarray, innovation: float, weakest: float) -> str:
+        """The frame's status from its fit, posterior covariance, innovation and `weakest`: the std in metres of
+        the markings' own pose fix along its weakest direction (FieldRegistration.weakest_std).
 
         Degenerate: the markings alone cannot place the points to within one marking width along some
-        direction of (x, y, yaw), yaw counted as the displacement it causes `lever` metres away: along a
-        solid straight, or a rotation about the centre of a single arc. That direction came from the prior."""
-        weakest = weakest_std(fit.information, lever)
+        direction of (x, y, yaw): along a solid straight, or a rotation about the centre of a single arc.
+        That direction came from the prior."""
         spread = float(np.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]))
         s = self.settings
         if fit.inlier_fraction < s.min_fit_fraction or spread > self.lane_width / 4 or innovation > self._innovation_limit:
-            return "lost", weakest
-        return ("degenerate" if weakest > self.lanemap.stats.marking_width else "ok"), weakest
+            return "lost"
+        return "degenerate" if weakest > self.lanemap.stats.marking_width else "ok"
 
     def _keep(
         self, frame: FrameInput, predicted: np.ndarray, cov: np.ndarray, status: str, t0: float, n_skipped: int = 0

@@ -201,6 +201,26 @@ class FieldRegistration:
         pinned = vecs[:, ratio * s.sigma**2 > 1.0]
         return ObservableMount(jm, np.linalg.qr(pinned)[0] if pinned.shape[1] else pinned)
 
+    def weakest_std(self, points: np.ndarray, classes: np.ndarray, fit: FieldFit, lever: float) -> float:
+        """Std (metres) of `fit`'s pose along its least constrained direction of (x, y, yaw), yaw counted as the
+        displacement it causes `lever` metres away, from the real cost's curvature there (inf: not constrained).
+
+        Gauss-Newton's J'WJ can only overstate it: along a single arc every marking normal points at the arc's
+        centre, so a slide along the arc moves no point off its line, yet J'WJ credits the slide with the
+        pixel-scale ripple of the map's nearest-point tables (2-3 cm where the cost is flat over 10 cm). The
+        cost two claimed standard deviations either way has the curvature the data really give (Censi's point:
+        the covariance belongs to the cost's shape, not to its linearisation)."""
+        scale = np.diag([1.0, 1.0, 1.0 / max(lever, 1e-6)])
+        lam, vec = np.linalg.eigh(scale @ fit.information[:3, :3] @ scale)
+        if lam[0] <= 0 or len(points) == 0:
+            return float("inf")
+        u = np.zeros(5)
+        u[:3] = scale @ vec[:, 0]  # a metre of lever-scaled motion along the weakest direction
+        t = 2.0 / np.sqrt(lam[0])
+        costs = [self.cost(*self.residuals(points, classes, fit.state + k * t * u, jacobian=False)[:2]) for k in (-1.0, 0.0, 1.0)]
+        real = (costs[0] + costs[2] - 2.0 * costs[1]) / t**2
+        return float(1.0 / np.sqrt(min(real, lam[0]))) if real > 0 else float("inf")
+
     def cost(self, e: np.ndarray, inlier: np.ndarray) -> float:
         """Robust negative log-likelihood of the residuals (outliers cost as much as the gate)."""
         s = self.settings
