@@ -44,6 +44,7 @@ ABLATIONS = {
     "- dash-period candidates": ("localizer.dash_candidates=false",),
     "- posterior selection (best fit wins)": ("localizer.selection=likelihood",),
     "- fusion (registration alone)": ("localizer.fusion=false",),
+    "- remapping (the markings' flat directions fused too)": ("localizer.remap=false",),
     "- mount estimation (camera.yaml pitch)": ("localizer.mount=fixed",),
     "- every marking blob (the paper's polynomial band instead)": ("localizer.polyfit=true",),
 }

@@ -153,6 +153,50 @@ def test_posterior_rejects_a_dash_period_slip_that_the_best_fit_prefers() -> Non
     assert abs(relative(truth, best_posterior.pose)[0]) < 0.01
 
 
+def single_arc() -> tuple[LaneMap, np.ndarray, np.ndarray]:
+    """One solid circular line of radius 0.8 m centred on (1.5, 1.5), its paint cloud and the arc's centre."""
+    info = MapInfo(Path("arc.png"), RES, (0.0, 0.0), 600, 600)
+    centre = np.array([1.5, 1.5])
+    mask = np.zeros((600, 600), np.uint8)
+    cu, cv = info.world_to_pixel(centre[None])[0]
+    cv2.circle(mask, (round(cu), round(cv)), round(0.8 / RES), 255, round(LINE / RES), lineType=cv2.LINE_AA)
+    rows, cols = np.nonzero(mask > 127)
+    return LaneMap.build((mask > 127).astype(np.uint8) * 255, info), info.pixel_to_world(cols, rows), centre
+
+
+def test_a_single_arc_leaves_the_slide_along_it_to_the_prior() -> None:
+    """Along one arc, the pose can rotate about the arc's centre without moving a point off the line: the
+    real cost says so (weakest), and the remapped fit takes that slide from the prior and the rest from the
+    markings."""
+    lanemap, paint, centre = single_arc()
+    truth = np.array([centre[0] + 0.5, centre[1], np.pi / 2])  # driving anticlockwise 0.3 m inside the line
+    src = vehicle_cloud(paint, truth, reach=(0.3, 0.9))
+    src = src[src[:, 1] < 0.0]  # the camera sees only the line on its right: the outer arc
+    cls = np.full(len(src), LineClass.UNKNOWN)
+    reg = field(lanemap)
+    lever = float(np.sqrt(np.mean(np.sum(src**2, axis=1))))
+    slide = 0.04  # radians about the centre: 2 cm along the path
+    c, s = np.cos(slide), np.sin(slide)
+    slid = np.r_[centre + np.array([[c, -s], [s, c]]) @ (truth[:2] - centre), truth[2] + slide]
+    mean = slid + np.array([0.01, 0.0, 0.0])  # the prediction: slid along the arc, and 1 cm off it
+    fit = reg.fit(src, cls, np.r_[mean, 0, 0], prior(mean, 0.05, 0.1))
+    std, direction = reg.weakest(src, cls, fit, lever)
+    assert std > lanemap.stats.marking_width  # the slide is not constrained
+    assert abs(direction[2]) * 0.5 == pytest.approx(np.hypot(*direction[:2]), rel=0.1)  # a rotation about the centre
+    remapped = reg.fit(src, cls, np.r_[mean, 0, 0], prior(mean, 0.05, 0.1), degenerate=direction)
+    metric = np.diag([1.0, 1.0, lever**2])  # yaw as the displacement it causes at the points
+
+    def along(pose: np.ndarray) -> float:
+        d = pose - mean  # world frame, as the state (small: no wrap)
+        return float(direction[:3] @ metric @ d / np.sqrt(direction[:3] @ metric @ direction[:3]))
+
+    assert abs(along(fit.pose)) > 2e-3  # the flat cost's small biases (the drawn ring's pixels) pulled the plain fit along
+    assert abs(along(remapped.pose)) < 0.1 * abs(along(fit.pose))  # the remapped fit keeps the prior's slide
+    radius = np.hypot(*(remapped.pose[:2] - centre))
+    assert radius == pytest.approx(np.hypot(*(fit.pose[:2] - centre)), abs=1e-3)  # across the arc: the markings'
+    assert abs(radius - 0.5) < 5e-3  # not the prediction's 1 cm
+
+
 def test_motion_covariance_grows_with_distance_and_turn() -> None:
     noise = MotionNoise()
     cov = np.zeros((3, 3))

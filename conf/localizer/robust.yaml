@@ -29,6 +29,7 @@ class_aware: true             # solid matches solid, dashed matches dashed (fals
 dash_candidates: true         # also start one dash period ahead and behind the prediction
 selection: posterior          # posterior (field likelihood x motion prior) | likelihood (best fit alone)
 fusion: true                  # the motion prior enters the registration (false: registration alone)
+remap: true                   # a direction the markings leave free (a slide along one arc) moves by the prior alone (Zhang et al.)
 skip_unknown: true            # skip points that the prediction places in map regions without information
 min_source_points: 30
 min_fit_fraction: 0.5         # a frame with fewer points near their marking is lost

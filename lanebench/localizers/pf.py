@@ -486,7 +486,7 @@ class ParticleFilter:
         pose, cov = post.mean, post.covariance
         if fit is not None and s.refine:
             pose, cov = fit.pose, fit.covariance[:3, :3]
-        degeneracy = self.field.weakest_std(pts, cls, fit, lever) if fit is not None else float("inf")
+        degeneracy = self.field.weakest(pts, cls, fit, lever)[0] if fit is not None else float("inf")
         e, inlier, _ = self.field.residuals(moved, cls, np.r_[pose, 0.0, 0.0], jacobian=False)
         fitness = float(inlier.mean())
         if searching:

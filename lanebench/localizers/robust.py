@@ -88,6 +88,7 @@ class RobustSettings:
     dash_candidates: bool = True  # also start one dash period ahead and behind
     selection: str = "posterior"  # posterior (likelihood x prior) | likelihood (ignores the prior, like lowest RMSE)
     fusion: bool = True  # the motion prior enters the registration (off: registration alone)
+    remap: bool = True  # a direction the markings leave free (a slide along one arc) comes from the prior alone
     skip_unknown: bool = True  # drop points the prediction puts in map regions with no information
     min_source_points: int = 30
     min_fit_fraction: float = 0.5  # below this share of points near their marking the frame is lost
@@ -252,14 +253,17 @@ class RobustLocalizer:
         # the mount is freed only where the image pins it apart from the pose; else the filtered mount stands
         seen = self.observable_mount(pts, cls, np.r_[predicted, prior.mean[3:]]) if self.field.estimate_mount else None
         free = seen is not None and seen.any
-        fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free, observable=seen)]
+        lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
+        first, degeneracy, remapped = self._register(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free, seen, lever)
         if self._needs_seed(frame):
-            predicted, cov_pred = self._seed(frame, fits[0])
+            predicted, cov_pred = self._seed(frame, first)
             prior = self._prior(predicted, cov_pred, dt)
-            fits = [self.field.fit(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free_mount=free, observable=seen)]
-        starts = [predicted, *self._starts(predicted, cov_pred, fits[0].cost)]
+            first, degeneracy, remapped = self._register(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free, seen, lever)
+        fits = [first]
+        # a frame that leaves the pose free along some direction cannot tell dash-period shifts apart either
+        starts = [predicted, *([] if remapped is not None else self._starts(predicted, cov_pred, first.cost))]
         # the mount belongs to the image, not to the candidate: shifted starts keep the prediction's
-        fits += [self.field.fit(pts, cls, np.r_[p, fits[0].mount], prior, free_mount=False) for p in starts[1:]]
+        fits += [self.field.fit(pts, cls, np.r_[p, first.mount], prior, free_mount=False) for p in starts[1:]]
         chosen = self._select(fits)
         best = fits[chosen]
         innovation = self._innovation(best, predicted, cov_pred)
@@ -269,14 +273,22 @@ class RobustLocalizer:
             self.motion.widen(innovation / self._innovation_limit)
             prior = self._prior(predicted, wide, dt)
             fits = [
-                self.field.fit(pts, cls, f.state, prior, free_mount=free and j == 0, observable=seen if j == 0 else None)
+                self.field.fit(
+                    pts,
+                    cls,
+                    f.state,
+                    prior,
+                    free_mount=free and j == 0,
+                    observable=seen if j == 0 else None,
+                    degenerate=remapped if j == 0 else None,
+                )
                 for j, f in enumerate(fits)
             ]
             chosen = self._select(fits)
             best = fits[chosen]
+        if chosen != 0:  # a shifted candidate won: its own weakest direction grades it
+            degeneracy = self.field.weakest(pts, cls, best, lever)[0]
         cov = best.covariance[:3, :3]  # the mount was free in the fit: its uncertainty is in the pose's marginal
-        lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
-        degeneracy = self.field.weakest_std(pts, cls, best, lever)
         status = self._health(best, cov, innovation, degeneracy)
         self._pose, self._cov = best.pose, cov
         weak = self._weak_pose_information()
@@ -317,6 +329,30 @@ class RobustLocalizer:
         lost = status == "lost"
         self._watch(lost and contradicts, float(np.hypot(*(best.pose[:2] - origin))), at_once=lost and halved)
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
+
+    def _register(
+        self,
+        pts: np.ndarray,
+        cls: np.ndarray,
+        start: np.ndarray,
+        prior: Prior,
+        free: bool,
+        seen: ObservableMount | None,
+        lever: float,
+    ) -> tuple[FieldFit, float, np.ndarray | None]:
+        """(fit from `start`, std of its weakest direction, that direction when the markings leave it free and the
+        fit was redone with the prior alone moving along it (Zhang et al.'s solution remapping), else None)."""
+        fit = self.field.fit(pts, cls, start, prior, free_mount=free, observable=seen)
+        degeneracy, direction = self.field.weakest(pts, cls, fit, lever)
+        s = self.settings
+        if not (s.fusion and s.remap and degeneracy > self.lanemap.stats.marking_width):
+            return fit, degeneracy, None
+        # a flat direction (a slide along a single arc): its small biases would pull the pose on every frame
+        return (
+            self.field.fit(pts, cls, start, prior, free_mount=free, observable=seen, degenerate=direction),
+            degeneracy,
+            direction,
+        )
 
     def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
         """The mount directions the tracker frees with the pose (None: no points): every one. Where the frame

@@ -114,6 +114,16 @@ def weak_pose_information(lane_width: float) -> np.ndarray:
     return np.diag([1.0 / lane_width**2] * 2 + [1.0 / np.radians(30.0) ** 2])
 
 
+def _without(h: np.ndarray, g: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The quadratic model (gradient g, Hessian h) with its part along u dropped (split h-orthogonally: what
+    the model says about the other directions stays)."""
+    v = h @ u
+    c = float(u @ v)
+    if c <= 0:
+        return h, g
+    return h - np.outer(v, v) / c, g - v * float(g @ u) / c
+
+
 def _diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = a - b
     d[2] = wrap_angle(d[2])
@@ -201,9 +211,10 @@ class FieldRegistration:
         pinned = vecs[:, ratio * s.sigma**2 > 1.0]
         return ObservableMount(jm, np.linalg.qr(pinned)[0] if pinned.shape[1] else pinned)
 
-    def weakest_std(self, points: np.ndarray, classes: np.ndarray, fit: FieldFit, lever: float) -> float:
-        """Std (metres) of `fit`'s pose along its least constrained direction of (x, y, yaw), yaw counted as the
-        displacement it causes `lever` metres away, from the real cost's curvature there (inf: not constrained).
+    def weakest(self, points: np.ndarray, classes: np.ndarray, fit: FieldFit, lever: float) -> tuple[float, np.ndarray]:
+        """(std in metres, direction) of `fit`'s pose along its least constrained direction of (x, y, yaw), yaw
+        counted as the displacement it causes `lever` metres away, from the real cost's curvature there (inf:
+        not constrained); the direction is a 5-vector of the state (mount entries 0), a metre of such motion.
 
         Gauss-Newton's J'WJ can only overstate it: along a single arc every marking normal points at the arc's
         centre, so a slide along the arc moves no point off its line, yet J'WJ credits the slide with the
@@ -212,14 +223,14 @@ class FieldRegistration:
         the covariance belongs to the cost's shape, not to its linearisation)."""
         scale = np.diag([1.0, 1.0, 1.0 / max(lever, 1e-6)])
         lam, vec = np.linalg.eigh(scale @ fit.information[:3, :3] @ scale)
-        if lam[0] <= 0 or len(points) == 0:
-            return float("inf")
         u = np.zeros(5)
         u[:3] = scale @ vec[:, 0]  # a metre of lever-scaled motion along the weakest direction
+        if lam[0] <= 0 or len(points) == 0:
+            return float("inf"), u
         t = 2.0 / np.sqrt(lam[0])
         costs = [self.cost(*self.residuals(points, classes, fit.state + k * t * u, jacobian=False)[:2]) for k in (-1.0, 0.0, 1.0)]
         real = (costs[0] + costs[2] - 2.0 * costs[1]) / t**2
-        return float(1.0 / np.sqrt(min(real, lam[0]))) if real > 0 else float("inf")
+        return (float(1.0 / np.sqrt(min(real, lam[0]))) if real > 0 else float("inf")), u
 
     def cost(self, e: np.ndarray, inlier: np.ndarray) -> float:
         """Robust negative log-likelihood of the residuals (outliers cost as much as the gate)."""
@@ -236,10 +247,14 @@ class FieldRegistration:
         *,
         free_mount: bool | None = None,
         observable: ObservableMount | None = None,
+        degenerate: np.ndarray | None = None,
     ) -> FieldFit:
         """MAP state from `start` (5-vector) under `prior`; mount entries stay at `start`'s unless estimated
         (`free_mount` overrides the registration's `estimate_mount` for this call; `observable` limits the
-        estimate to the mount directions the cloud pins and saves computing the mount derivative again)."""
+        estimate to the mount directions the cloud pins and saves computing the mount derivative again).
+        `degenerate`: a state direction the markings do not constrain (`weakest`); the measurement's part along
+        it is dropped, so that the state moves along it by the prior alone (Zhang et al.'s solution remapping:
+        a flat cost's small biases would otherwise pull the estimate along it on every frame)."""
         s = self.settings
         mount = (self.estimate_mount if free_mount is None else free_mount) and (observable is None or observable.any)
         basis = np.zeros((5, 3 + (2 if observable is None else observable.basis.shape[1]) * mount))
@@ -262,7 +277,10 @@ class FieldRegistration:
             w = inlier / (1.0 + (e / sigma) ** 2) / (sigma**2 * s.correlation)
             jf = jac @ basis
             h = (jf * w[:, None]).T @ jf
-            grad = jf.T @ (w * e) + basis.T @ prior.information @ _diff(state, prior.mean)
+            g = jf.T @ (w * e)
+            if degenerate is not None:
+                h, g = _without(h, g, basis.T @ degenerate)
+            grad = g + basis.T @ prior.information @ _diff(state, prior.mean)
             try:
                 step = basis @ -np.linalg.solve(h + lam, grad)
             except np.linalg.LinAlgError:
