@@ -537,6 +537,9 @@ class ParticleFilter:
             return self.field.fit(pts, cls, prior.mean, prior, free_mount=False)
         seen = ObservableMount.every(self.field.mount.jacobian(pts, mean_m)[1])
         fit = self.field.fit(pts, cls, prior.mean, prior, free_mount=True, observable=seen)
+        degeneracy, direction = self.field.weakest(pts, cls, fit, lever)
+        if degeneracy > self.lanemap.stats.marking_width:  # a flat direction moves by the mode's prior alone (robust.py)
+            fit = self.field.fit(pts, cls, prior.mean, prior, free_mount=True, observable=seen, degenerate=direction)
         pinned = self.field.observable_mount(pts, cls, fit.state, weak_pose_information(self.lane_width))
         self.mount_filter.update(mean_m, var_m, fit, seen, pinned)
         return fit
