@@ -37,6 +37,7 @@ EXPECTED = {
     "measurement": ["measurement.csv", "measurement.md", "measurement.png"],
     "scales": ["scales.csv", "scales.md"],
     "pf_start": ["pf_start.csv", "pf_start.md"],
+    "seeds": ["seeds.csv", "seeds.md"],
 }
 
 
