@@ -76,6 +76,7 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
     poses: dict[str, list[np.ndarray]] = {"paper ICP (K=1), mount fixed": [], **{k: [] for k in methods}}
     times: dict[str, list[float]] = {k: [] for k in poses}
     pitch_err: dict[str, list[float]] = {k: [] for k in methods}
+    flat: dict[str, list[bool]] = {k: [] for k in methods}  # the markings leave some direction free (a single arc)
     for i in range(len(rec)):
         gt = rec.groundtruth.pose(i)
         image = rec.image(i)
@@ -109,11 +110,14 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
                 loc.mount_filter.update_from(prior, fit, seen, pinned)
             times[name].append(float(np.median(elapsed)))
             poses[name].append(fit.pose)
+            lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1)))) if len(pts) else 1.0
+            flat[name].append(loc.field.weakest(pts, cls, fit, lever)[0] > loc.lanemap.stats.marking_width)
             pitch_err[name].append(abs(np.degrees(fit.mount[0]) - truth_mount.pitch_offset_deg[i]))
     out = []
     gts = rec.groundtruth.poses
     for name, p in poses.items():
         e = frame_errors(np.array(p), gts, lw, STRICT)
+        degenerate = np.array(flat.get(name, np.zeros(len(e), bool)))
         out.append(
             {
                 "track": track,
@@ -125,6 +129,8 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
                 "longitudinal med mm": 1e3 * float(e.longitudinal_error_m.abs().median()),
                 "heading med deg": float(e.heading_error_deg.abs().median()),
                 "pitch err med deg": float(np.median(pitch_err[name])) if name in pitch_err else np.nan,
+                "degenerate share": float(degenerate.mean()) if name in flat else np.nan,
+                "success where pinned": float(e.success[~degenerate].mean()) if name in flat and (~degenerate).any() else np.nan,
                 "ms per registration": 1e3 * float(np.median(times[name])),
             }
         )
@@ -157,7 +163,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         "One registration from the true pose on every frame; success = position error < 5 cm and heading error < 2°; "
         "`trefoil` and `teardrop` were added after the mount estimation was developed. "
         "`filtered over frames`: the mount's prior is the robust tracker's, carried from frame to frame with its "
-        "measured spread and rate (the pose prior stays weak). Estimating pitch and roll costs "
+        "measured spread and rate (the pose prior stays weak). `degenerate share`: frames whose real cost leaves some "
+        "direction free by more than a marking width (FieldRegistration.weakest: a single arc in view, whose slide "
+        "only a motion prior can give; the trackers take it from theirs); `success where pinned`: the other frames. "
+        "Estimating pitch and roll costs "
         f"{cost[FILTERED]:.2f} ms per frame over the fixed-mount registration the robust tracker's way, "
         f"{cost[PINNED]:.2f} ms the paper estimator's way (directions the frame pins); median over recordings of "
         f"the median of {REPEATS} repeats, one core, the machine shared with other work."
