@@ -12,7 +12,7 @@ odometry_noise:               # std per step (AMCL-style), drawn per particle
   trans_per_s: 0.01
   rot_per_s: 0.01
   start_speed: 1.0
-velocity_noise:               # the same for constant velocity (the robust tracker's values)
+velocity_noise:               # the same for constant velocity (the robust tracker's values, but a tighter turn-rate walk: see pf.py)
   trans_per_m: 0.1
   rot_per_rad: 0.1
   rot_per_m: 0.05

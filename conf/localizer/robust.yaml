@@ -18,7 +18,7 @@ velocity_noise:               # the same for constant velocity (repeats the last
   rot_per_rad: 0.1
   rot_per_m: auto             # tape: 0.05
   trans_per_s: auto           # m/s per square-root second: the speed's random walk, the filtered twist's process noise (tape: 0.1)
-  rot_per_s: 0.5              # rad/s per square-root second: the turn rate's random walk (entering a bend)
+  rot_per_s: 2.0              # rad/s per square-root second: the turn rate's random walk, loose enough to follow a bend's onset (the markings leave the slide along a single arc to this prior)
   start_speed: auto           # m/s std of the speed before any estimate (tape: 1.0)
 init_sigma_xy: auto           # metres: how far the first pose may be off (tape: 0.03)
 init_sigma_yaw_deg: 3.0

@@ -30,7 +30,7 @@ else `lost` (fit fraction), `degenerate` (weakest direction beyond a marking wid
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -84,7 +84,9 @@ class PFSettings:
 
     motion: str = "auto"  # auto | odometry | constant_velocity
     odometry_noise: MotionNoise = field(default_factory=MotionNoise)
-    velocity_noise: MotionNoise = field(default_factory=lambda: RobustSettings().velocity_noise)
+    # the robust tracker's, but a tighter turn-rate walk: the particles spread by the step's noise, and 2 rad/s/sqrt(s)
+    # spreads them past the bend (measured: fewer frames within 5 cm / 2 deg without odometry)
+    velocity_noise: MotionNoise = field(default_factory=lambda: replace(RobustSettings().velocity_noise, rot_per_s=0.5))
     init_sigma_xy: float = RobustSettings.init_sigma_xy  # metres: spread around a given first pose
     init_sigma_yaw_deg: float = RobustSettings.init_sigma_yaw_deg
     min_particles: int = 100  # KLD sampling's floor (AMCL min_particles)

@@ -77,7 +77,7 @@ class RobustSettings:
     motion: str = "auto"  # auto | odometry | constant_velocity | none
     odometry_noise: MotionNoise = field(default_factory=MotionNoise)
     velocity_noise: MotionNoise = field(
-        default_factory=lambda: MotionNoise(trans_per_m=0.1, rot_per_rad=0.1, rot_per_m=0.05, trans_per_s=0.1, rot_per_s=0.5)
+        default_factory=lambda: MotionNoise(trans_per_m=0.1, rot_per_rad=0.1, rot_per_m=0.05, trans_per_s=0.1, rot_per_s=2.0)
     )
     init_sigma_xy: float = 0.03  # metres: how far the first pose may be off
     init_sigma_yaw_deg: float = 3.0
