@@ -450,7 +450,7 @@ class ParticleFilter:
         if len(pts) < s.min_source_points:
             return self._keep(frame, predicted, "lost", t0, skipped)
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))
-        fit = self._refine(pts, cls, prior_mode, lever, dt) if prior_mode is not None else None
+        fit, degeneracy = self._refine(pts, cls, prior_mode, lever, dt) if prior_mode is not None else (None, float("inf"))
         mount = fit.mount if fit is not None else np.zeros(2)
         if fit is not None and prior_mode is not None:
             self._propose(prior_mode, fit.pose)
@@ -488,7 +488,6 @@ class ParticleFilter:
         pose, cov = post.mean, post.covariance
         if fit is not None and s.refine:
             pose, cov = fit.pose, fit.covariance[:3, :3]
-        degeneracy = self.field.weakest(pts, cls, fit, lever)[0] if fit is not None else float("inf")
         e, inlier, _ = self.field.residuals(moved, cls, np.r_[pose, 0.0, 0.0], jacobian=False)
         fitness = float(inlier.mean())
         if searching:
@@ -528,23 +527,22 @@ class ParticleFilter:
         view = ViewData(moved, particles=cloud)
         return Estimate(frame.index, pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
-    def _refine(self, pts: np.ndarray, cls: np.ndarray, prior_mode: Mode, lever: float, dt: float) -> FieldFit:
-        """Field registration from the dominant mode's predicted particles (their mean and covariance as
-        the prior), with the camera's pitch and roll free under the mount filter's prior (the robust tracker's)."""
+    def _refine(self, pts: np.ndarray, cls: np.ndarray, prior_mode: Mode, lever: float, dt: float) -> tuple[FieldFit, float]:
+        """(field registration from the dominant mode's predicted particles (their mean and covariance as the
+        prior), the std of its weakest direction): with the camera's pitch and roll free under the mount
+        filter's prior and the markings' flat direction moved by the mode's prior alone (the robust tracker's)."""
         res = self.lanemap.info.resolution
         floor = np.diag([res**2, res**2, (res / lever) ** 2])  # the map cannot resolve finer
         mean_m, var_m = self.mount_filter.prior(dt)
         prior = Prior.of(np.r_[prior_mode.mean, mean_m], np.linalg.inv(prior_mode.covariance + floor), var_m)
         if not self.field.estimate_mount:
-            return self.field.fit(pts, cls, prior.mean, prior, free_mount=False)
+            fit, degeneracy, _ = self.field.fit_remapped(pts, cls, prior.mean, prior, lever, remap=False, free_mount=False)
+            return fit, degeneracy
         seen = ObservableMount.every(self.field.mount.jacobian(pts, mean_m)[1])
-        fit = self.field.fit(pts, cls, prior.mean, prior, free_mount=True, observable=seen)
-        degeneracy, direction = self.field.weakest(pts, cls, fit, lever)
-        if degeneracy > self.lanemap.stats.marking_width:  # a flat direction moves by the mode's prior alone (robust.py)
-            fit = self.field.fit(pts, cls, prior.mean, prior, free_mount=True, observable=seen, degenerate=direction)
+        fit, degeneracy, _ = self.field.fit_remapped(pts, cls, prior.mean, prior, lever, free_mount=True, observable=seen)
         pinned = self.field.observable_mount(pts, cls, fit.state, weak_pose_information(self.lane_width))
         self.mount_filter.update(mean_m, var_m, fit, seen, pinned)
-        return fit
+        return fit, degeneracy
 
     def _propose(self, prior_mode: Mode, target: np.ndarray) -> None:
         """Improved proposal (Grisetti et al. 2007): the mode's predicted particles move rigidly so that their

@@ -254,11 +254,16 @@ class RobustLocalizer:
         seen = self.observable_mount(pts, cls, np.r_[predicted, prior.mean[3:]]) if self.field.estimate_mount else None
         free = seen is not None and seen.any
         lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
-        first, degeneracy, remapped = self._register(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free, seen, lever)
+        remap = s.fusion and s.remap  # Zhang et al.'s solution remapping (FieldRegistration.fit_remapped)
+        first, degeneracy, remapped = self.field.fit_remapped(
+            pts, cls, np.r_[predicted, prior.mean[3:]], prior, lever, remap=remap, free_mount=free, observable=seen
+        )
         if self._needs_seed(frame):
             predicted, cov_pred = self._seed(frame, first)
             prior = self._prior(predicted, cov_pred, dt)
-            first, degeneracy, remapped = self._register(pts, cls, np.r_[predicted, prior.mean[3:]], prior, free, seen, lever)
+            first, degeneracy, remapped = self.field.fit_remapped(
+                pts, cls, np.r_[predicted, prior.mean[3:]], prior, lever, remap=remap, free_mount=free, observable=seen
+            )
         fits = [first]
         # a frame that leaves the pose free along some direction cannot tell dash-period shifts apart either
         starts = [predicted, *([] if remapped is not None else self._starts(predicted, cov_pred, first.cost))]
@@ -329,30 +334,6 @@ class RobustLocalizer:
         lost = status == "lost"
         self._watch(lost and contradicts, float(np.hypot(*(best.pose[:2] - origin))), at_once=lost and halved)
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
-
-    def _register(
-        self,
-        pts: np.ndarray,
-        cls: np.ndarray,
-        start: np.ndarray,
-        prior: Prior,
-        free: bool,
-        seen: ObservableMount | None,
-        lever: float,
-    ) -> tuple[FieldFit, float, np.ndarray | None]:
-        """(fit from `start`, std of its weakest direction, that direction when the markings leave it free and the
-        fit was redone with the prior alone moving along it (Zhang et al.'s solution remapping), else None)."""
-        fit = self.field.fit(pts, cls, start, prior, free_mount=free, observable=seen)
-        degeneracy, direction = self.field.weakest(pts, cls, fit, lever)
-        s = self.settings
-        if not (s.fusion and s.remap and degeneracy > self.lanemap.stats.marking_width):
-            return fit, degeneracy, None
-        # a flat direction (a slide along a single arc): its small biases would pull the pose on every frame
-        return (
-            self.field.fit(pts, cls, start, prior, free_mount=free, observable=seen, degenerate=direction),
-            degeneracy,
-            direction,
-        )
 
     def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
         """The mount directions the tracker frees with the pose (None: no points): every one. Where the frame
@@ -447,7 +428,7 @@ class RobustLocalizer:
 
     def _health(self, fit: FieldFit, cov: np.ndarray, innovation: float, weakest: float) -> str:
         """The frame's status from its fit, posterior covariance, innovation and `weakest`: the std in metres of
-        the markings' own pose fix along its weakest direction (FieldRegistration.weakest_std).
+        the markings' own pose fix along its weakest direction (FieldRegistration.weakest).
 
         Degenerate: the markings alone cannot place the points to within one marking width along some
         direction of (x, y, yaw): along a solid straight, or a rotation about the centre of a single arc.

@@ -232,6 +232,29 @@ class FieldRegistration:
         real = (costs[0] + costs[2] - 2.0 * costs[1]) / t**2
         return (float(1.0 / np.sqrt(min(real, lam[0]))) if real > 0 else float("inf")), u
 
+    def fit_remapped(
+        self,
+        points: np.ndarray,
+        classes: np.ndarray,
+        start: np.ndarray,
+        prior: Prior,
+        lever: float,
+        *,
+        remap: bool = True,
+        free_mount: bool | None = None,
+        observable: ObservableMount | None = None,
+    ) -> tuple[FieldFit, float, np.ndarray | None]:
+        """(fit, std of its weakest direction (`weakest`), that direction when the markings leave it free by more
+        than a marking width and the fit was redone with the prior alone moving along it, else None). `remap`
+        False: the plain fit, graded the same way."""
+        fit = self.fit(points, classes, start, prior, free_mount=free_mount, observable=observable)
+        degeneracy, direction = self.weakest(points, classes, fit, lever)
+        if not (remap and degeneracy > self.lanemap.stats.marking_width):
+            return fit, degeneracy, None
+        # a flat direction (a slide along a single arc): its small biases would pull the pose on every frame
+        remapped = self.fit(points, classes, start, prior, free_mount=free_mount, observable=observable, degenerate=direction)
+        return remapped, degeneracy, direction
+
     def cost(self, e: np.ndarray, inlier: np.ndarray) -> float:
         """Robust negative log-likelihood of the residuals (outliers cost as much as the gate)."""
         s = self.settings
