@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.interrupt import interruptible
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -129,7 +131,7 @@ def test_interrupted_run_keeps_finished_frames(handmade_recording: Path, tmp_pat
         f"hydra.run.dir={run_dir}",
         *slow,
     ]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = interruptible(cmd, tmp_path)
     partial = run_dir / "per_frame.partial.csv"
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:

@@ -22,6 +22,7 @@ import pytest
 from lanebench.config import compose, config_fingerprint, safe_dirname, validate
 from lanebench.errors import ConfigError, RecordingError
 from lanebench.recording import load_recording
+from tests.interrupt import interruptible
 
 ROOT = Path(__file__).resolve().parent.parent
 QUIET = ["logging.progress=false", "logging.rerun=false"]
@@ -333,7 +334,7 @@ def test_cli_environment_errors_are_one_line_exit_2(rec: Path, tmp_path: Path) -
 
 def test_ctrl_c_during_start_up_is_clean(rec: Path, tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "lanebench", "dataset=folder", f"dataset.path={rec}", f"hydra.run.dir={tmp_path / 'r'}", *QUIET]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = interruptible(cmd, tmp_path)
     time.sleep(0.4)  # while Python imports hydra, cv2, pandas and composes the config
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
