@@ -106,14 +106,33 @@ class NearestTable:
         return self.candidates.take(self.first.take(slot) + rank)
 
 
-def _split_short_long(lengths: np.ndarray) -> float | None:
-    """Length that separates dashes from solid lines: the widest ratio gap (> 2x) in the sorted lengths."""
-    if len(lengths) < 2:
+DASH_PATTERN = 4  # whole components of one length (within DASH_SPREAD of each other) that make a dash pattern
+DASH_SPREAD = 1.25
+
+
+def _split_short_long(whole: np.ndarray, shortened: np.ndarray | None = None) -> float | None:
+    """Length that separates dashes from solid lines (None: no dashes), from the lengths of whole components
+    and of `shortened` ones (cut by glare, a light streak or the map's edge: their markings are longer).
+
+    Dashes repeat: the largest group of whole lengths within 25 % of each other (at least DASH_PATTERN) is the
+    dash pattern, and the split is the first gap of more than 2x above it. The widest gap anywhere is not:
+    solid lines come in any lengths, and the gap between a 2.5 m line and a 9 m one can be wider than the gap
+    between a dash and the shortest solid line. Where every solid line is cut somewhere, the shortened pieces
+    above the pattern show the gap."""
+    if len(whole) < DASH_PATTERN:
         return None
-    s = np.sort(lengths)
-    ratios = s[1:] / np.maximum(s[:-1], 1e-12)
-    i = int(np.argmax(ratios))
-    return float(np.sqrt(s[i] * s[i + 1])) if ratios[i] > 2.0 else None
+    s = np.sort(whole)
+    members = np.searchsorted(s, DASH_SPREAD * s, side="right") - np.arange(len(s))  # the group from each length up
+    start = int(np.argmax(members))  # the largest group (the shortest of equals)
+    if members[start] < DASH_PATTERN:
+        return None
+    top = s[start + int(members[start]) - 1]
+    for longer in (s[s >= top], np.sort(np.r_[s[s >= top], [] if shortened is None else shortened[shortened > top]])):
+        above = np.flatnonzero(longer[1:] > 2.0 * longer[:-1])
+        if len(above):
+            i = int(above[0])
+            return float(np.sqrt(longer[i] * longer[i + 1]))
+    return None
 
 
 def _structure_tensor(mask: np.ndarray, sigma_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -172,15 +191,15 @@ class _Components:
     perimeter: np.ndarray
     cut: np.ndarray  # touches suppressed glare: its length is not its marking's, which may go on under the glare
     edge: np.ndarray  # touches the map's edge: its length is not its marking's either
+    hidden: np.ndarray  # touches a region the map cannot show a marking in (glare, a light streak): nor is this
     sum_col: np.ndarray  # pixel column and row sums (centroids)
     sum_row: np.ndarray
     strips: list[tuple[int, int, int, np.ndarray]]  # (first row, end row, label offset, labels of its marking pixels)
 
     @classmethod
-    def of(cls, mask: np.ndarray, glare: np.ndarray | None) -> _Components:
+    def of(cls, mask: np.ndarray, glare: np.ndarray | None, unknown: np.ndarray | None = None) -> _Components:
         h = mask.shape[0]
-        with_glare = glare is not None and bool(glare.any())
-        background = ((0.0, float), (1.0, float), (False, bool), (False, bool), (0.0, float), (0.0, float))  # label 0
+        background = ((0.0, float), (1.0, float), *((False, bool),) * 3, (0.0, float), (0.0, float))  # label 0
         parts: list[list[np.ndarray]] = [[np.array([v], t)] for v, t in background]
         strips, offset = [], 0
         for r0, r1 in _strips(mask, STRIP_ROWS):
@@ -189,20 +208,30 @@ class _Components:
             rr, cc = np.nonzero(mask[r0:r1])
             lab = labels[rr, cc]
             rims = [labels[:, 0], labels[:, -1], *([labels[0]] if r0 == 0 else []), *([labels[-1]] if r1 == h else [])]
-            cut, edge = np.zeros(n, bool), np.zeros(n, bool)
+            edge = np.zeros(n, bool)
             edge[np.concatenate(rims)] = True
-            if with_glare:  # a 5x5 dilation reaches 2 rows beyond the strip
-                g0, g1 = max(r0 - 2, 0), min(r1 + 2, h)
-                near = cv2.dilate(glare[g0:g1], np.ones((5, 5), np.uint8))[r0 - g0 : r0 - g0 + r1 - r0] > 0
-                cut[np.unique(labels[near & (mask[r0:r1] > 0)])] = True
+            cut, hidden = (_touching(region, labels, n, mask, r0, r1) for region in (glare, unknown))
             for acc, v in zip(
-                parts, (area, perim, cut, edge, np.bincount(lab, cc, n), np.bincount(lab, rr + r0, n)), strict=True
+                parts, (area, perim, cut, edge, hidden | cut, np.bincount(lab, cc, n), np.bincount(lab, rr + r0, n)), strict=True
             ):
                 acc.append(v[1:])
             strips.append((r0, r1, offset, lab))
             offset += n - 1
-        area, perim, cut, edge, sc, sr = (np.concatenate(p) for p in parts)
-        return cls(area, perim, cut, edge, sc, sr, strips)
+        area, perim, cut, edge, hidden, sc, sr = (np.concatenate(p) for p in parts)
+        return cls(area, perim, cut, edge, hidden, sc, sr, strips)
+
+
+def _touching(region: np.ndarray | None, labels: np.ndarray, n: int, mask: np.ndarray, r0: int, r1: int) -> np.ndarray:
+    """Per label (n of them) of the strip mask[r0:r1]: does its blob come within 2 px of `region` (a 5x5
+    dilation, which reaches 2 rows beyond the strip)?"""
+    out = np.zeros(n, bool)
+    if region is None or not region[max(r0 - 2, 0) : r1 + 2].any():
+        return out
+    g0, g1 = max(r0 - 2, 0), min(r1 + 2, mask.shape[0])
+    win = region[g0:g1].astype(np.uint8)
+    near = cv2.dilate(win, np.ones((5, 5), np.uint8))[r0 - g0 : r1 - g0] > 0
+    out[np.unique(labels[near & (mask[r0:r1] > 0)])] = True
+    return out
 
 
 def blocks(shape: tuple[int, ...], side: int, halo: int) -> Iterator[tuple[slice, slice, slice, slice]]:
@@ -367,7 +396,7 @@ class LaneMap:
         yellow components are cleaned by their own width and get their own nearest tables (class codes
         `with_colour`)."""
         res = info.resolution
-        comps = _Components.of(marking_mask, glare)
+        comps = _Components.of(marking_mask, glare, unknown)
         area, perim, cut = comps.area, comps.perimeter, comps.cut
         width_px = 2.0 * area / perim  # a thin strip of length L, width W: area L W, perimeter ~ 2 L
         length_px = perim / 2.0
@@ -389,8 +418,9 @@ class LaneMap:
         line_like = real & (width_px >= 0.5 * w_comp) & (width_px <= 2.0 * w_comp) & ((length_px >= 3.0 * w_comp) | cut)
         if not clean:
             line_like = real.copy()
-        whole = ~cut & ~comps.edge  # lengths that are their markings': a large map's edge cuts lines to any length
-        split = _split_short_long(length_px[line_like & whole])
+        # lengths that are their markings': the map's edge, glare and light streaks cut lines to any length
+        whole = ~comps.hidden & ~comps.edge
+        split = _split_short_long(length_px[line_like & whole], length_px[line_like & ~whole])
         dashed = line_like & (length_px < split) if split is not None else np.zeros_like(line_like)
         comp_class = np.full(len(area), -1, np.int8)
         comp_class[line_like] = LineClass.SOLID

@@ -19,7 +19,7 @@ from lanebench.features.aerial import AerialSettings, extract_aerial
 from lanebench.features.mount import MountModel
 from lanebench.geometry import compose as compose_pose
 from lanebench.geometry import relative, transform_points
-from lanebench.lanemap import LaneMap, LineClass
+from lanebench.lanemap import LaneMap, LineClass, _split_short_long
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate, step_covariance
 from lanebench.pipeline import build_pipeline
 from lanebench.recording import MapInfo
@@ -80,6 +80,39 @@ def test_map_classes_and_paint_measured_from_the_map() -> None:
     centre = lanemap.classes[H // 2 - 2 : H // 2 + 3]
     assert set(np.unique(centre[centre >= 0])) == {LineClass.DASHED}
     assert set(np.unique(lanemap.classes[lanemap.classes >= 0])) == {LineClass.SOLID, LineClass.DASHED}
+
+
+def test_dash_split_sits_above_the_dash_pattern_not_at_the_widest_gap() -> None:
+    """Solid lines come in any lengths: the widest length gap lies between two of them, yet only the
+    repeated dash length is dashed."""
+    dashes = np.full(18, 37.0) + np.arange(18) % 3  # px, 0.15 m dashes at 5 mm
+    pieces = np.array([93.0, 113.0, 130.0, 356.0, 503.0, 1774.0, 2508.0])
+    split = _split_short_long(np.r_[dashes, pieces])
+    assert split is not None and dashes.max() < split < pieces.min()
+    assert _split_short_long(pieces) is None  # no repeated length: no dashes
+
+
+def test_solid_lines_cut_everywhere_by_light_streaks_stay_solid() -> None:
+    """Where the map shows nothing (glare, a light streak), a solid line breaks into pieces of any length.
+    With every solid line cut, the pieces' lengths (their lines are longer still) show where the dashes end:
+    each piece is solid, however short, and the dashes stay dashed."""
+    lanemap, _ = straight_road()
+    mask, unknown = lanemap.mask.copy(), np.zeros((H, W), bool)
+    for y, pieces in ((-LANE, (0.35, 0.5, 0.7, 2.5)), (LANE, (3.9,))):  # m; a dash is 0.15 m
+        rows = slice(H // 2 + round(y / RES) - 10, H // 2 + round(y / RES) + 10)
+        start = 20
+        for piece in pieces:
+            streak = slice(start + round(piece / RES), start + round(piece / RES) + 8)
+            mask[rows, streak], unknown[rows, streak] = 0, True
+            start = streak.stop
+    classes = LaneMap.build(mask, lanemap.info, unknown=unknown).classes
+    lines = np.r_[
+        classes[H // 2 - round(LANE / RES) - 3 : H // 2 - round(LANE / RES) + 4].ravel(),
+        classes[H // 2 + round(LANE / RES) - 3 : H // 2 + round(LANE / RES) + 4].ravel(),
+    ]
+    assert set(np.unique(lines[lines >= 0])) == {LineClass.SOLID}
+    centre = classes[H // 2 - 2 : H // 2 + 3]
+    assert set(np.unique(centre[centre >= 0])) == {LineClass.DASHED}
 
 
 def test_map_cleaning_drops_blobs_that_are_not_lines() -> None:
