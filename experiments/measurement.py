@@ -7,9 +7,11 @@ registration with camera.yaml's mount, and the same with the per-frame pitch / r
 jointly: in the directions the frame pins apart from the pose (the others stay at camera.yaml's; the
 rule of `extractor.mount=estimated` for the paper's localizer), in every direction, and in every
 direction under the mount prior the robust tracker carries from frame to frame (the last estimate,
-with the spread and rate measured so far). Recordings are whole laps at 3 fps (about 100 frames
-spread around each lap). Then the robust tracker itself on whole laps at 10 fps with the wobble at 0,
-0.7 and 1.5°, with odometry and with constant velocity: does its success hold when the camera wobbles?
+with the spread and rate measured so far); and that last as the tracker registers, where the frame's
+real cost leaves a direction free, with the markings' part along it dropped (solution remapping).
+Recordings are whole laps at 3 fps (about 100 frames spread around each lap). Then the robust tracker
+itself on whole laps at 10 fps with the wobble at 0, 0.7 and 1.5°, with odometry and with constant
+velocity: does its success hold when the camera wobbles?
 Writes results/measurement.md, measurement_tracker.md and measurement.png.
 
     python experiments/measurement.py            # about 10 minutes on 2 cores
@@ -51,6 +53,7 @@ UNSEEN = (
 PINNED = "field, mount estimated (directions the frame pins)"  # MountEstimator's rule (the paper's extractor.mount=estimated)
 EVERY = "field, mount estimated (every direction)"
 FILTERED = "field, mount estimated (every direction, filtered over frames)"  # the robust tracker's mount prior
+REMAPPED = "field, the tracker's registration (filtered mount, a free direction left to the prior)"
 
 
 def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
@@ -64,11 +67,12 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
     paper = pipe.localizer(n_initial=1)
     paper_features = paper_extractor(pipe)
     estimating = pipe.robust(mount="estimated")
-    methods = {  # name: (registration, which mount directions are estimated)
-        "field, mount fixed": (pipe.robust(mount="fixed"), "none"),
-        PINNED: (estimating, "pinned"),
-        EVERY: (estimating, "all"),
-        FILTERED: (pipe.robust(mount="estimated"), "filtered"),
+    methods = {  # name: (registration, which mount directions are estimated, solution remapping)
+        "field, mount fixed": (pipe.robust(mount="fixed"), "none", False),
+        PINNED: (estimating, "pinned", False),
+        EVERY: (estimating, "all", False),
+        FILTERED: (pipe.robust(mount="estimated"), "filtered", False),
+        REMAPPED: (pipe.robust(mount="estimated"), "filtered", True),
     }
     last_t: float | None = None
     lw = float(pipe.lane_width)
@@ -87,8 +91,9 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
         times["paper ICP (K=1), mount fixed"].append(time.perf_counter() - t0)
         t = float(rec.timestamps[i])
         dt, last_t = (0.0 if last_t is None else t - last_t), t
-        for name, (loc, directions) in methods.items():
+        for name, (loc, directions, remap) in methods.items():
             pts, cls, _ = loc.measurement(feats, gt)
+            lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1)))) if len(pts) else 1.0
             prior = loc.registration_prior(gt)
             if directions == "filtered":  # the mount prior the tracker carries: last frames' estimate, measured spread
                 mount_mean, mount_var = loc.mount_filter.prior(dt)
@@ -102,7 +107,9 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
                 elif directions == "filtered":
                     seen = loc.observable_mount(pts, cls, prior.mean)
                 free = directions == "all" or (seen is not None and seen.any)
-                fit = loc.field.fit(pts, cls, prior.mean, prior, free_mount=free, observable=seen)
+                fit, std, _ = loc.field.fit_remapped(
+                    pts, cls, prior.mean, prior, lever, remap=remap, free_mount=free, observable=seen
+                )
                 if directions == "filtered":  # the tracker's test of what this frame pins, for the measured spread
                     pinned = loc.field.observable_mount(pts, cls, fit.state, weak)
                 elapsed.append(time.perf_counter() - t0)
@@ -110,8 +117,7 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
                 loc.mount_filter.update_from(prior, fit, seen, pinned)
             times[name].append(float(np.median(elapsed)))
             poses[name].append(fit.pose)
-            lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1)))) if len(pts) else 1.0
-            flat[name].append(loc.field.weakest(pts, cls, fit, lever)[0] > loc.lanemap.stats.marking_width)
+            flat[name].append(std > loc.lanemap.stats.marking_width)
             pitch_err[name].append(abs(np.degrees(fit.mount[0]) - truth_mount.pitch_offset_deg[i]))
     out = []
     gts = rec.groundtruth.poses
@@ -152,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     for track in tracks:
         for w in amplitudes:
             rows += floor(track, w, world)
-            print(pd.DataFrame(rows[-5:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
+            print(pd.DataFrame(rows[-6:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
     table = pd.DataFrame(rows)
     fixed = table[table.method == "field, mount fixed"].set_index(["track", "wobble deg"])["ms per registration"]
     cost = {
@@ -166,6 +172,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         "measured spread and rate (the pose prior stays weak). `degenerate share`: frames whose real cost leaves some "
         "direction free by more than a marking width (FieldRegistration.weakest: a single arc in view, whose slide "
         "only a motion prior can give; the trackers take it from theirs); `success where pinned`: the other frames. "
+        "`the tracker's registration`: as `filtered over frames`, and where the real cost leaves a direction free the "
+        "frame is refit with the markings' part along it dropped (Zhang's solution remapping, as the robust tracker and "
+        "the particle filter do): along that direction the pose is the prior's, here the true pose, so its success "
+        "is the floor of the directions the markings do constrain. `ms per registration` includes the probe of the "
+        "weakest direction. "
         "Estimating pitch and roll costs "
         f"{cost[FILTERED]:.2f} ms per frame over the fixed-mount registration the robust tracker's way, "
         f"{cost[PINNED]:.2f} ms the paper estimator's way (directions the frame pins); median over recordings of "
@@ -213,7 +224,7 @@ def tracker_rows(args: argparse.Namespace, tracks: Sequence[str], world: tuple[s
 
 def plot(table: pd.DataFrame, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    for method, style in zip(table.method.unique(), ("-o", "--s", "-^", ":v", "-.D"), strict=False):
+    for method, style in zip(table.method.unique(), ("-o", "--s", "-^", ":v", "-.D", "-x"), strict=False):
         sub = table[table.method == method].groupby("wobble deg")
         axes[0].plot(sub["success"].min(), style, label=method)
         axes[1].plot(sub["heading med deg"].max(), style, label=method)
