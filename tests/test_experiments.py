@@ -38,6 +38,7 @@ EXPECTED = {
     "scales": ["scales.csv", "scales.md"],
     "pf_start": ["pf_start.csv", "pf_start.md"],
     "seeds": ["seeds.csv", "seeds.md"],
+    "map_classes": ["map_classes.csv", "map_classes.md"],
 }
 
 
@@ -97,3 +98,9 @@ def test_first_frame_selection_counts_are_probabilities(smoke: Callable[[str], P
     assert (sel["P(lowest-RMSE pick succeeds)"] <= sel["P(some start succeeds)"] + 1e-12).all()
     table = pd.read_csv(tmp_path / "first_frame.csv")
     assert len(table) == 27 and set(table["outcome"]) <= set(ff.OUTCOMES)
+
+
+def test_map_classes_agree_with_the_generator_truth(smoke: Callable[[str], Path]) -> None:
+    """The aerial map keeps solid paint solid and dashed paint dashed (two oval worlds, against map_labels.png)."""
+    table = pd.read_csv(smoke("map_classes") / "map_classes.csv")
+    assert table["solid kept as dashed"].max() < 0.02 and table["dashed kept as solid"].max() < 0.02, table
