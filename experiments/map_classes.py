@@ -36,7 +36,7 @@ PRESETS = ("tape", "duckietown", "road")
 
 def classes_row(world: Sequence[str]) -> dict[str, float]:
     """Misclassified shares of one world's map (kept paint only) and the map's dash measurements."""
-    pipe = build_pipeline(compose(["dataset=synthetic", *world]))
+    pipe = build_pipeline(compose(["dataset=synthetic", "localizer=robust", *world]))  # the map robust and pf match against
     lanemap, rec = pipe.lanemap, pipe.recording
     truth_file = rec.root / rec.extra["truth"]["map_labels"]
     truth = cv2.imread(str(truth_file), cv2.IMREAD_UNCHANGED)
