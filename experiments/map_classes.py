@@ -3,7 +3,7 @@
 Every robust and particle-filter match is made within a class (a dashed onboard point pairs only with
 dashed paint), so a solid line the map calls dashed matches nothing onboard, and the tracker loses it.
 For every built-in track (and the unseen trefoil and teardrop) in `--seeds` worlds (`seed=0..N-1`: other
-clutter, glare, light streaks and exposure) and for the scale presets, the map is built as every run
+clutter, glare, light streaks and exposure) and for experiments/scales.py's presets and variants, the map is built as every run
 builds it (`lanebench.lanemap.LaneMap`) and compared pixel by pixel with `truth/map_labels.png`: the
 share of the true solid paint the map keeps as dashed, and of the true dashed paint it keeps as solid;
 beside them the dash length and period the map measured. Writes results/map_classes.md (and .csv).
@@ -24,6 +24,7 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import TRACKS, command, parser, write_table
+from scales import FPS, PRESETS
 
 from lanebench.config import compose
 from lanebench.lanemap import LineClass
@@ -31,7 +32,6 @@ from lanebench.pipeline import build_pipeline
 from lanebench.world.markings import MarkingKind
 
 UNSEEN = ("trefoil", "teardrop")  # after the robust tracker, not after the split rule
-PRESETS = ("tape", "duckietown", "road")
 
 
 def classes_row(world: Sequence[str]) -> dict[str, float]:
@@ -58,7 +58,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     frames = ("dataset.world.n_frames=12",) if args.smoke else ()
     tracks = ("oval",) if args.smoke else TRACKS + UNSEEN
     worlds = [(t, s, (f"dataset.world.track={t}",)) for t in tracks for s in seeds]
-    worlds += [] if args.smoke else [(f"preset {p}", 0, (f"dataset.world.preset={p}",)) for p in PRESETS]
+    presets = [(name, 0, (*world, f"dataset.world.fps={FPS:g}")) for name, (world, _, _) in PRESETS.items()]
+    worlds += [] if args.smoke else presets  # the recordings experiments/scales.py drives
     rows = []
     for name, seed, overrides in worlds:
         row = {"world": name, "seed": seed, **classes_row([*overrides, f"seed={seed}", *frames])}
