@@ -134,6 +134,23 @@ def start_row(rows: list[dict]) -> dict:
     }
 
 
+def long_row(rows: list[dict], driven: np.ndarray) -> dict:
+    """A start driven until one hypothesis is left: where the first fix came (metres driven, `driven` per frame
+    from the start), whether it was right, and how the rest of the drive went."""
+    t = pd.DataFrame(rows)
+    fixed = t.status.isin(FIXED).to_numpy()
+    first = int(np.argmax(fixed)) if fixed.any() else -1
+    after = t.iloc[first:] if first >= 0 else t.iloc[:0]
+    return {
+        "first fix frame": first,
+        "first fix m": float(driven[first]) if first >= 0 else np.nan,
+        "first fix correct": bool(first >= 0 and t.correct.iloc[first]),
+        "false confidence frames": int((fixed & (t.pos > FALSE_M).to_numpy()).sum()),
+        "correct after fix": float(after.correct.mean()) if len(after) else np.nan,
+        "searches": int(t.recoveries.iloc[-1]),
+    }
+
+
 def kidnap_row(rows: list[dict], jump: int) -> dict:
     t = pd.DataFrame(rows).iloc[jump:].reset_index(drop=True)
     flagged = (~t.status.isin(FIXED)).to_numpy()
@@ -153,14 +170,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--starts", type=int, default=20, help="start frames per track")
     p.add_argument("--kidnaps", type=int, default=20, help="kidnap trials per track")
     p.add_argument("--frames", type=int, default=40, help="frames per start / after each jump")
+    p.add_argument("--long-starts", type=int, default=8, help="starts per track driven until one hypothesis is left")
+    p.add_argument("--long-frames", type=int, default=300, help="frames of those drives")
     p.add_argument("--tracks", nargs="+", default=None, help="only these tracks (their runs are kept for a later full run)")
     args = p.parse_args(argv)
     if args.smoke:
-        args.starts, args.kidnaps, args.frames = 2, 2, 8
+        args.starts, args.kidnaps, args.frames, args.long_starts, args.long_frames = 2, 2, 8, 1, 12
     runs = runs_dir(args, "global")
     tracks = (TRACKS[0], *UNSEEN) if args.smoke else TRACKS + UNSEEN
     tracks = tuple(args.tracks) if args.tracks else tracks
-    starts, kidnaps = [], []
+    starts, kidnaps, longs = [], [], []
     for track in tracks:
         pipe = build_pipeline(compose(["localizer=robust", f"dataset.world.track={track}", "logging.progress=false"]))
         rec = pipe.recording
@@ -175,6 +194,20 @@ def main(argv: Sequence[str] | None = None) -> None:
                 print(
                     f"{track:9s} {motion:17s} start {s:4d} first fix {r['first fix frame']:3d} "
                     f"correct within 10: {r['correct within 10']}",
+                    flush=True,
+                )
+        truth = np.array([rec.groundtruth.pose(i)[:2] for i in range(len(rec))])
+        odometer = np.r_[0.0, np.cumsum(np.hypot(*np.diff(truth, axis=0).T))]
+        for motion in MOTIONS:
+            for s in spread_frames(len(rec) - args.long_frames - 1, args.long_starts):
+                path = runs / "long" / f"{track}-{motion}-{s}-{args.long_frames}.csv"
+                rows = cached_drive(path, pipe, rec, motion, range(s, s + args.long_frames), None, cache)
+                driven = odometer[s : s + args.long_frames] - odometer[s]
+                longs.append({"track": track, "unseen": track in UNSEEN, "motion": motion, "start": s, **long_row(rows, driven)})
+                r = longs[-1]
+                print(
+                    f"{track:9s} {motion:17s} long start {s:4d} first fix {r['first fix m']:.2f} m "
+                    f"correct: {r['first fix correct']}",
                     flush=True,
                 )
         before = 20
@@ -193,10 +226,28 @@ def main(argv: Sequence[str] | None = None) -> None:
                 f"recovered after {r['recovered after frames']}",
                 flush=True,
             )
-    st, kd = pd.DataFrame(starts), pd.DataFrame(kidnaps)
+    st, kd, lg = pd.DataFrame(starts), pd.DataFrame(kidnaps), pd.DataFrame(longs)
     args.out.mkdir(parents=True, exist_ok=True)
     st.to_csv(args.out / "global.csv", index=False)
     kd.to_csv(args.out / "global_kidnap.csv", index=False)
+    lg.to_csv(args.out / "global_long.csv", index=False)
+    lsum = (
+        lg.groupby(["track", "motion"], sort=False)
+        .agg(
+            starts=("start", "size"),
+            fixed_correct=("first fix correct", "mean"),
+            fixed_wrong=("first fix frame", lambda x: float(((x >= 0) & ~lg.loc[x.index, "first fix correct"]).mean())),
+            never_fixed=("first fix frame", lambda x: float((x < 0).mean())),
+            first_fix_m_median=("first fix m", "median"),
+            first_fix_m_max=("first fix m", "max"),
+            false_confidence_starts=("false confidence frames", lambda x: float((x > 0).mean())),
+            correct_after_right_fix=(
+                "correct after fix",
+                lambda x: float(x[lg.loc[x.index, "first fix correct"]].mean()) if lg.loc[x.index, "first fix correct"].any() else np.nan,
+            ),
+        )
+        .reset_index()
+    )
     summary = (
         st.groupby(["track", "motion"], sort=False)
         .agg(
@@ -240,7 +291,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         "can decide: the oval's and rectangle's 180° turn, the trefoil's 120°, an arc or a dash-run), truth dropped by 10 = "
         "still searching without it. Times: wall ms on one core of a shared, loaded machine. "
         f"Kidnap: {args.kidnaps} trials per track, 20 frames tracked from the true pose with odometry, then the "
-        f"camera jumps a third of a lap on ({args.frames} frames more) while odometry keeps counting."
+        f"camera jumps a third of a lap on ({args.frames} frames more) while odometry keeps counting. "
+        f"Driven until one hypothesis is left: {args.long_starts} starts per track spread over the lap's first "
+        f"{args.long_frames} frames short of its end, {args.long_frames} frames each (a lap is 830-960 frames, 14-16 m); "
+        "first fix m = metres driven from the start to the first frame claimed ok / degenerate; correct after right fix = "
+        "share of the frames from that fix on within 5 cm / 2°, over the starts whose first fix was right."
     )
     if args.starts < 20 or args.kidnaps < 20:
         notes += (
@@ -248,21 +303,23 @@ def main(argv: Sequence[str] | None = None) -> None:
             "(hypothesis tracking costs about 100 ms a frame while many hypotheses live, on a shared machine)."
         )
     body = [
-        f"Regenerate: `{command('global.py', args, f'--starts {args.starts} --kidnaps {args.kidnaps} --frames {args.frames}')}`",
+        f"Regenerate: `{command('global.py', args, f'--starts {args.starts} --kidnaps {args.kidnaps} --frames {args.frames} --long-starts {args.long_starts} --long-frames {args.long_frames}')}`",
         notes,
         "## Global initialisation",
         summary.to_markdown(index=False, floatfmt=".3g"),
+        "## Driven until one hypothesis is left",
+        lsum.to_markdown(index=False, floatfmt=".3g"),
         "## Kidnapped vehicle",
         ksum.to_markdown(index=False, floatfmt=".3g"),
     ]
     if timing.is_file():
         body += ["## One global search against the map area", timing.read_text()]
     (args.out / "global.md").write_text("\n\n".join(body) + "\n")
-    plot(summary, ksum, args.out / "global.png")
+    plot(summary, ksum, lsum, args.out / "global.png")
 
 
-def plot(summary: pd.DataFrame, ksum: pd.DataFrame, path: Path) -> None:
-    fig, axes = plt.subplots(1, 2, figsize=(12, 3.8))
+def plot(summary: pd.DataFrame, ksum: pd.DataFrame, lsum: pd.DataFrame, path: Path) -> None:
+    fig, axes = plt.subplots(1, 3, figsize=(17, 3.8))
     tracks = list(dict.fromkeys(summary.track))
     x = np.arange(len(tracks))
     for k, motion in enumerate(MOTIONS):
@@ -286,6 +343,14 @@ def plot(summary: pd.DataFrame, ksum: pd.DataFrame, path: Path) -> None:
     axes[1].set_ylim(0, 1.02)
     axes[1].set_title("kidnapped vehicle")
     axes[1].legend(fontsize=7)
+    for k, motion in enumerate(MOTIONS):
+        sub = lsum[lsum.motion == motion].set_index("track").reindex(tracks)
+        axes[2].bar(x + (k - 0.5) * 0.4, sub.fixed_correct, 0.4, color=f"C{k}", label=f"{motion}: first fix right")
+        axes[2].bar(x + (k - 0.5) * 0.4, sub.fixed_wrong, 0.4, bottom=sub.fixed_correct, color="C3", alpha=0.6)
+    axes[2].set_xticks(x, tracks)
+    axes[2].set_ylim(0, 1.02)
+    axes[2].set_title("driven until one hypothesis is left (red: first fix wrong)")
+    axes[2].legend(fontsize=7)
     save_figure(fig, path)
 
 

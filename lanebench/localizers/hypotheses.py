@@ -75,7 +75,8 @@ class Fit:
     fit: FieldFit
     known: np.ndarray  # (N,) bool: the frame's points this pose does not put in unknown map regions
     prior: Prior
-    seen: ObservableMount | None  # the mount directions the cloud pinned
+    seen: ObservableMount | None  # the mount directions freed in the fit
+    pinned: ObservableMount | None  # those the cloud pins apart from the pose, at the fit: readings of the wobble
 
     @property
     def prior_cost(self) -> float:
@@ -84,9 +85,10 @@ class Fit:
         return 0.5 * float(dz @ self.prior.information @ dz)
 
     def update_mount(self, mount: MountFilter) -> None:
-        """Carry the fit's pitch / roll into a hypothesis's mount filter (as the tracker does with its own; its spread
-        stays the first guess: the tracker learns it again once a hypothesis wins)."""
-        mount.update_from(self.prior, self.fit, self.seen, None)
+        """Carry the fit's pitch / roll into a hypothesis's mount filter, which learns the wobble's spread from
+        the directions the frame pins, as the tracker's does: at the first guess's spread (2 degrees) a true
+        hypothesis's pitch ran to 3.9 degrees through a bend at constant velocity, its heading and slide with it."""
+        mount.update_from(self.prior, self.fit, self.seen, self.pinned)
 
 
 @dataclass
@@ -183,18 +185,21 @@ class HypothesisSet:
         prior_cov: np.ndarray | None,
         dt: float,
         mount: MountFilter | None = None,
+        start: np.ndarray | None = None,
     ) -> Fit:
-        """The registration from `pose` (under the prediction `prior_cov` and the hypothesis's `mount`, or, with
-        None, registration alone) on the points it does not put in unknown map regions."""
+        """The registration from `start` (default `pose`) under the prediction `pose`, `prior_cov` and the
+        hypothesis's `mount` (or, with None, registration alone) on the points `pose` does not put in unknown
+        map regions."""
         loc = self.loc
         known = self._known(pts, pose)
         p, c = pts[known], cls[known]
         prior = loc.registration_prior(pose) if prior_cov is None else loc._prior(pose, prior_cov, dt, mount)
-        state = np.r_[pose, prior.mean[3:]]
+        state = np.r_[pose if start is None else start, prior.mean[3:]]
         seen = loc.observable_mount(p, c, state) if loc.field.estimate_mount else None  # the mount belongs to the image
         free = seen is not None and seen.any
         fit = self.field.fit(p, c, state, prior, free_mount=free, observable=seen if free else None)
-        return Fit(fit, known, prior, seen)
+        pinned = self.field.observable_mount(p, c, fit.state, loc._weak_pose_information()) if free else None
+        return Fit(fit, known, prior, seen, pinned)
 
     def _score(self, fits: list[Fit], pts: np.ndarray, cls: np.ndarray) -> list[float]:
         """Each fit's negative log posterior on the same points: those no hypothesis puts in an unknown map region
@@ -263,14 +268,31 @@ class HypothesisSet:
         return kept
 
     def _predict(self, track: Track, frame: FrameInput, step_bev: np.ndarray | None, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """A track's prediction: its own motion model, or the floor texture's step before it knows its velocity."""
+        """A track's prediction: its own motion model, or the floor texture's step before it knows its velocity.
+        The model predicts in either case, so that the fit teaches it the twist (as the tracker's seed does):
+        a track that only ever took the texture's step never learnt its turn rate, held its heading through a
+        bend and drifted 15 degrees off, its pitch filter running away with it."""
         loc = self.loc
+        predicted = track.motion.predict(track.pose, track.cov, frame.timestamp, frame.odometry_step)
         kind = track.motion.resolve(frame.odometry_step is not None)
         if kind == Motion.CONSTANT_VELOCITY and not track.motion.knows_velocity and step_bev is not None:
             sigma = 2.0 * loc.extractor.bev.spec.resolution  # as the tracker's own seed
-            yaw_sd = loc.settings.velocity_noise.rot_per_s * dt
-            return propagate(track.pose, track.cov, step_bev, np.diag([sigma**2, sigma**2, yaw_sd**2]))
-        return track.motion.predict(track.pose, track.cov, frame.timestamp, frame.odometry_step)
+            yaw_var = predicted[1][2, 2]
+            return propagate(track.pose, track.cov, step_bev, np.diag([sigma**2, sigma**2, yaw_var]))
+        return predicted
+
+    def _track_fit(self, track: Track, pts: np.ndarray, cls: np.ndarray, frame: FrameInput, step_bev: np.ndarray | None, dt: float) -> Fit:
+        """A track's registration under its prediction; where the evidence contradicts the prediction (a bend
+        entered at constant velocity, an odometry slip), the prior widened by as much as the innovation says and
+        the fit redone, the twist following (as the tracker does)."""
+        loc = self.loc
+        predicted, cov = self._predict(track, frame, step_bev, dt)
+        f = self._fit(pts, cls, predicted, cov, dt, track.mount)
+        ratio = loc._innovation(f.fit, predicted, cov) / loc._innovation_limit
+        if not (loc.settings.fusion and ratio > 1.0):
+            return f
+        track.motion.widen(ratio)
+        return self._fit(pts, cls, predicted, cov * ratio, dt, track.mount, start=f.fit.pose)
 
     def update(self, frame: FrameInput, dt: float) -> tuple[Estimate, Track | None]:
         """(this frame's estimate, the dominant track once one dominates, else None)."""
@@ -291,7 +313,7 @@ class HypothesisSet:
                 step_bev, _ = loc.bev_motion.step(self._previous_bev, feats.bev, 0.0)
             alive, fits = [], []
             for t in self.tracks:
-                f = self._fit(pts, cls, *self._predict(t, frame, step_bev, dt), dt, t.mount)
+                f = self._track_fit(t, pts, cls, frame, step_bev, dt)
                 if f.fit.inlier_fraction >= loc.settings.min_fit_fraction:
                     alive.append(t)
                     fits.append(f)
