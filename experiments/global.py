@@ -151,6 +151,12 @@ def long_row(rows: list[dict], driven: np.ndarray) -> dict:
     }
 
 
+def after_right_fix(after: pd.Series, long: pd.DataFrame) -> float:
+    """Mean share of correct frames after the first fix, over the starts (rows of `long`) whose first fix was right."""
+    right = long.loc[after.index, "first fix correct"].to_numpy(bool)
+    return float(after[right].mean()) if right.any() else np.nan
+
+
 def kidnap_row(rows: list[dict], jump: int) -> dict:
     t = pd.DataFrame(rows).iloc[jump:].reset_index(drop=True)
     flagged = (~t.status.isin(FIXED)).to_numpy()
@@ -241,10 +247,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             first_fix_m_median=("first fix m", "median"),
             first_fix_m_max=("first fix m", "max"),
             false_confidence_starts=("false confidence frames", lambda x: float((x > 0).mean())),
-            correct_after_right_fix=(
-                "correct after fix",
-                lambda x: float(x[lg.loc[x.index, "first fix correct"]].mean()) if lg.loc[x.index, "first fix correct"].any() else np.nan,
-            ),
+            correct_after_right_fix=("correct after fix", lambda x: after_right_fix(x, lg)),
         )
         .reset_index()
     )
@@ -302,8 +305,10 @@ def main(argv: Sequence[str] | None = None) -> None:
             f" Reduced run: {args.starts} starts and {args.kidnaps} kidnaps per track instead of the issue's 20 "
             "(hypothesis tracking costs about 100 ms a frame while many hypotheses live, on a shared machine)."
         )
+    options = f"--starts {args.starts} --kidnaps {args.kidnaps} --frames {args.frames} "
+    options += f"--long-starts {args.long_starts} --long-frames {args.long_frames}"
     body = [
-        f"Regenerate: `{command('global.py', args, f'--starts {args.starts} --kidnaps {args.kidnaps} --frames {args.frames} --long-starts {args.long_starts} --long-frames {args.long_frames}')}`",
+        f"Regenerate: `{command('global.py', args, options)}`",
         notes,
         "## Global initialisation",
         summary.to_markdown(index=False, floatfmt=".3g"),

@@ -281,7 +281,9 @@ class HypothesisSet:
             return propagate(track.pose, track.cov, step_bev, np.diag([sigma**2, sigma**2, yaw_var]))
         return predicted
 
-    def _track_fit(self, track: Track, pts: np.ndarray, cls: np.ndarray, frame: FrameInput, step_bev: np.ndarray | None, dt: float) -> Fit:
+    def _track_fit(
+        self, track: Track, pts: np.ndarray, cls: np.ndarray, frame: FrameInput, step_bev: np.ndarray | None, dt: float
+    ) -> Fit:
         """A track's registration under its prediction; where the evidence contradicts the prediction (a bend
         entered at constant velocity, an odometry slip), the prior widened by as much as the innovation says and
         the fit redone, the twist following (as the tracker does)."""
