@@ -176,3 +176,22 @@ def test_kidnapped_vehicle_is_recovered_within_10_frames(synthetic_recording: Pa
     again = np.flatnonzero(fixed[16:] & (run.offsets[16:] < 0.05))
     assert len(again) and again[0] + 1 <= 10, (run.statuses, np.round(run.offsets, 3))
     assert not (fixed[15:] & (run.offsets[15:] > 0.10)).any()  # and no wrong pose claimed on the way
+
+
+def test_hypotheses_learn_their_twist_at_constant_velocity(synthetic_recording: Path) -> None:
+    """Searching at constant velocity, each hypothesis's motion model learns its velocity from its own fits (the
+    floor texture only seeds the first step): the hypothesis at the truth moves at the car's speed."""
+    cfg = compose(["dataset=folder", f"dataset.path={synthetic_recording}", "localizer=robust"])
+    pipe = build_pipeline(cfg)
+    rec = pipe.recording
+    loc = pipe.robust(motion="constant_velocity")
+    loc.start(None)
+    for i in range(4):
+        loc.update(FrameInput(i, float(rec.timestamps[i]), pipe.extractor.extract(rec.image(i)), None))
+    assert loc.search is not None and loc.search.tracks  # still searching: the default world repeats itself
+    assert all(t.motion.knows_velocity for t in loc.search.tracks)
+    truth = rec.groundtruth.pose(3)
+    near = min(loc.search.tracks, key=lambda t: float(np.hypot(*(t.pose[:2] - truth[:2]))))
+    assert np.hypot(*(near.pose[:2] - truth[:2])) < 0.05
+    speed = np.hypot(*(rec.groundtruth.pose(3)[:2] - rec.groundtruth.pose(2)[:2])) / float(rec.timestamps[3] - rec.timestamps[2])
+    assert abs(near.motion.velocity[0] - speed) < 0.2 * speed, (near.motion.velocity, speed)
