@@ -171,21 +171,46 @@ def kidnap_row(rows: list[dict], jump: int) -> dict:
     }
 
 
+def kidnap_trials(pipe: Pipeline, runs: Path, track: str, trials: int, frames: int, suffix: str) -> list[dict]:
+    """`trials` kidnaps on `track`'s recording: 20 frames tracked from the true pose with odometry, then the camera
+    jumps a third of a lap on for `frames` frames while odometry keeps counting (spliced recordings under `runs`)."""
+    rec, before, out = pipe.recording, 20, []
+    for a in spread_frames(len(rec) - frames - 1 - before, trials):
+        b = max((a + before + len(rec) // 3) % (len(rec) - frames - 1), 1)  # a third of a lap on (half is symmetric)
+        folder = runs / f"{track}-{a}-{b}{suffix}"
+        if not (folder / "dataset.yaml").is_file():
+            splice_recording(rec.root, folder, (a, a + before), (b, b + frames))
+        spliced = load_recording(folder)
+        rows = cached_drive(folder / "rows.csv", pipe, spliced, "odometry", range(len(spliced)), spliced.initial_pose, {})
+        truth = np.array([spliced.groundtruth.pose(i)[:2] for i in range(before, len(spliced))])
+        driven = np.r_[0.0, np.cumsum(np.hypot(*np.diff(truth, axis=0).T))]
+        r = kidnap_row(rows, before)
+        r["recovered after m"] = float(driven[r["recovered after frames"]]) if r["recovered after frames"] >= 0 else np.nan
+        out.append({"track": track, "unseen": track in UNSEEN, "from": a + before, "to": b, **r})
+        print(
+            f"{track:9s} kidnap {a + before:4d} -> {b:4d} ({frames} frames) flagged after {r['flagged after frames']} "
+            f"recovered after {r['recovered after frames']}",
+            flush=True,
+        )
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     p = parser(__doc__, "outputs/experiments/global")
     p.add_argument("--starts", type=int, default=20, help="start frames per track")
     p.add_argument("--kidnaps", type=int, default=20, help="kidnap trials per track")
     p.add_argument("--frames", type=int, default=40, help="frames per start / after each jump")
     p.add_argument("--long-starts", type=int, default=8, help="starts per track driven until one hypothesis is left")
-    p.add_argument("--long-frames", type=int, default=300, help="frames of those drives")
+    p.add_argument("--long-frames", type=int, default=300, help="frames of those drives and of the long kidnaps")
+    p.add_argument("--long-kidnaps", type=int, default=8, help="kidnap trials per track driven --long-frames after the jump")
     p.add_argument("--tracks", nargs="+", default=None, help="only these tracks (their runs are kept for a later full run)")
     args = p.parse_args(argv)
     if args.smoke:
-        args.starts, args.kidnaps, args.frames, args.long_starts, args.long_frames = 2, 2, 8, 1, 12
+        args.starts, args.kidnaps, args.frames, args.long_starts, args.long_frames, args.long_kidnaps = 2, 2, 8, 1, 12, 1
     runs = runs_dir(args, "global")
     tracks = (TRACKS[0], *UNSEEN) if args.smoke else TRACKS + UNSEEN
     tracks = tuple(args.tracks) if args.tracks else tracks
-    starts, kidnaps, longs = [], [], []
+    starts, kidnaps, longs, long_kidnaps = [], [], [], []
     for track in tracks:
         pipe = build_pipeline(compose(["localizer=robust", f"dataset.world.track={track}", "logging.progress=false"]))
         rec = pipe.recording
@@ -216,27 +241,26 @@ def main(argv: Sequence[str] | None = None) -> None:
                     f"correct: {r['first fix correct']}",
                     flush=True,
                 )
-        before = 20
-        for a in spread_frames(n - before, args.kidnaps):
-            b = (a + before + len(rec) // 3) % (len(rec) - args.frames - 1)  # a third of a lap on (half is symmetric)
-            b = max(b, 1)
-            folder = runs / "kidnap" / f"{track}-{a}-{b}"
-            if not (folder / "dataset.yaml").is_file():
-                splice_recording(rec.root, folder, (a, a + before), (b, b + args.frames))
-            spliced = load_recording(folder)
-            rows = cached_drive(folder / "rows.csv", pipe, spliced, "odometry", range(len(spliced)), spliced.initial_pose, {})
-            kidnaps.append({"track": track, "unseen": track in UNSEEN, "from": a + before, "to": b, **kidnap_row(rows, before)})
-            r = kidnaps[-1]
-            print(
-                f"{track:9s} kidnap {a + before:4d} -> {b:4d} flagged after {r['flagged after frames']} "
-                f"recovered after {r['recovered after frames']}",
-                flush=True,
-            )
-    st, kd, lg = pd.DataFrame(starts), pd.DataFrame(kidnaps), pd.DataFrame(longs)
+        kidnaps += kidnap_trials(pipe, runs / "kidnap", track, args.kidnaps, args.frames, "")
+        long_kidnaps += kidnap_trials(pipe, runs / "kidnap", track, args.long_kidnaps, args.long_frames, f"-{args.long_frames}")
+    st, kd, lg, lk = pd.DataFrame(starts), pd.DataFrame(kidnaps), pd.DataFrame(longs), pd.DataFrame(long_kidnaps)
     args.out.mkdir(parents=True, exist_ok=True)
     st.to_csv(args.out / "global.csv", index=False)
     kd.to_csv(args.out / "global_kidnap.csv", index=False)
     lg.to_csv(args.out / "global_long.csv", index=False)
+    lk.to_csv(args.out / "global_kidnap_long.csv", index=False)
+    lksum = (
+        lk.groupby("track", sort=False)
+        .agg(
+            trials=("from", "size"),
+            recovered=("recovered after frames", lambda x: float((x >= 0).mean())),
+            recovered_m_median=("recovered after m", "median"),
+            recovered_m_max=("recovered after m", "max"),
+            false_confidence_trials=("false confidence frames", lambda x: float((x > 0).mean())),
+            searches_median=("recoveries", "median"),
+        )
+        .reset_index()
+    )
     lsum = (
         lg.groupby(["track", "motion"], sort=False)
         .agg(
@@ -298,7 +322,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"Driven until one hypothesis is left: {args.long_starts} starts per track spread over the lap's first "
         f"{args.long_frames} frames short of its end, {args.long_frames} frames each (a lap is 830-960 frames, 14-16 m); "
         "first fix m = metres driven from the start to the first frame claimed ok / degenerate; correct after right fix = "
-        "share of the frames from that fix on within 5 cm / 2°, over the starts whose first fix was right."
+        "share of the frames from that fix on within 5 cm / 2°, over the starts whose first fix was right. "
+        f"Kidnapped, driven on: {args.long_kidnaps} trials per track as above with {args.long_frames} frames after the "
+        "jump; recovered m = metres driven after the jump to the first correct fix after the jump was flagged."
     )
     if args.starts < 20 or args.kidnaps < 20:
         notes += (
@@ -306,7 +332,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             "(hypothesis tracking costs about 100 ms a frame while many hypotheses live, on a shared machine)."
         )
     options = f"--starts {args.starts} --kidnaps {args.kidnaps} --frames {args.frames} "
-    options += f"--long-starts {args.long_starts} --long-frames {args.long_frames}"
+    options += f"--long-starts {args.long_starts} --long-frames {args.long_frames} --long-kidnaps {args.long_kidnaps}"
     body = [
         f"Regenerate: `{command('global.py', args, options)}`",
         notes,
@@ -316,6 +342,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         lsum.to_markdown(index=False, floatfmt=".3g"),
         "## Kidnapped vehicle",
         ksum.to_markdown(index=False, floatfmt=".3g"),
+        "## Kidnapped vehicle, driven on after the jump",
+        lksum.to_markdown(index=False, floatfmt=".3g"),
     ]
     if timing.is_file():
         body += ["## One global search against the map area", timing.read_text()]
