@@ -23,6 +23,7 @@ from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
+from unittest.mock import patch
 
 import cv2
 import numpy as np
@@ -216,7 +217,11 @@ def screenshots(
 
     with ExitStack() as stack:
         urls = [stack.enter_context(serve(Path(r), timeout_s=min(30.0, timeout_s))) for r in rrds]
-        pw = stack.enter_context(sync_playwright())
+        # Playwright's screenshot first awaits document.fonts.ready, which the viewer's page can leave pending for
+        # longer than the whole budget (a CI run timed out "waiting for fonts to load..." after the viewer had
+        # settled); the polling below waits for a stable picture anyway. The driver reads this when it starts.
+        with patch.dict(os.environ, {"PW_TEST_SCREENSHOT_NO_FONTS_READY": "1"}):
+            pw = stack.enter_context(sync_playwright())
         browser = pw.chromium.launch(executable_path=str(exe), args=list(CHROMIUM_ARGS), timeout=left_ms())
         stack.callback(browser.close)
         context = browser.new_context(viewport={"width": size[0], "height": size[1]}, color_scheme="dark")

@@ -51,7 +51,10 @@ def shots(handmade_recording: Path, tmp_path_factory: pytest.TempPathFactory) ->
     run(cfg, out / "run")
     rrd = out / "run" / "run.rrd"
     empty = web_viewer.empty_twin(rrd, out / "empty.rrd")
-    run_shot, empty_shot = web_viewer.screenshots([rrd, empty], timeout_s=150)
+    # Chromium's software rasterizer takes 10-40 s a screenshot on a slow, shared machine until the viewer has
+    # settled (a whole 150 s budget ran out there, the viewer settling after about 95 s per page); a fast one is
+    # done within a minute, and a viewer that never settles still fails
+    run_shot, empty_shot = web_viewer.screenshots([rrd, empty], timeout_s=420)
     for name, shot in (("run", run_shot), ("empty", empty_shot)):
         cv2.imwrite(str(out / f"{name}.png"), shot.image)  # kept in pytest's tmp dir for a look after a failure
     return {"run": run_shot, "empty": empty_shot}
