@@ -102,10 +102,21 @@ def rival_alike(search: HypothesisSet | None, truth: np.ndarray) -> bool:
     return not search.tells_apart(truth, min(rivals, key=lambda t: t.excess).pose, search.defect_cost)
 
 
+def first_fix(t: pd.DataFrame) -> tuple[np.ndarray, int]:
+    """(per frame: a pose is claimed, the first such frame or -1) of one run's rows."""
+    fixed = t.status.isin(FIXED).to_numpy()
+    return fixed, int(np.argmax(fixed)) if fixed.any() else -1
+
+
+def odometer(rec: Recording, frames: range) -> np.ndarray:
+    """Metres driven along the ground truth from the first of `frames` to each of them."""
+    truth = np.array([rec.groundtruth.pose(i)[:2] for i in frames])
+    return np.r_[0.0, np.cumsum(np.hypot(*np.diff(truth, axis=0).T))]
+
+
 def start_row(rows: list[dict]) -> dict:
     t = pd.DataFrame(rows)
-    fixed = t.status.isin(FIXED).to_numpy()
-    first = int(np.argmax(fixed)) if fixed.any() else -1
+    fixed, first = first_fix(t)
     good = (fixed & t.correct.to_numpy()).nonzero()[0]
     return {
         "first fix frame": first,
@@ -138,8 +149,7 @@ def long_row(rows: list[dict], driven: np.ndarray) -> dict:
     """A start driven until one hypothesis is left: where the first fix came (metres driven, `driven` per frame
     from the start), whether it was right, and how the rest of the drive went."""
     t = pd.DataFrame(rows)
-    fixed = t.status.isin(FIXED).to_numpy()
-    first = int(np.argmax(fixed)) if fixed.any() else -1
+    fixed, first = first_fix(t)
     after = t.iloc[first:] if first >= 0 else t.iloc[:0]
     return {
         "first fix frame": first,
@@ -149,12 +159,6 @@ def long_row(rows: list[dict], driven: np.ndarray) -> dict:
         "correct after fix": float(after.correct.mean()) if len(after) else np.nan,
         "searches": int(t.recoveries.iloc[-1]),
     }
-
-
-def after_right_fix(after: pd.Series, long: pd.DataFrame) -> float:
-    """Mean share of correct frames after the first fix, over the starts (rows of `long`) whose first fix was right."""
-    right = long.loc[after.index, "first fix correct"].to_numpy(bool)
-    return float(after[right].mean()) if right.any() else np.nan
 
 
 def kidnap_row(rows: list[dict], jump: int) -> dict:
@@ -182,8 +186,7 @@ def kidnap_trials(pipe: Pipeline, runs: Path, track: str, trials: int, frames: i
             splice_recording(rec.root, folder, (a, a + before), (b, b + frames))
         spliced = load_recording(folder)
         rows = cached_drive(folder / "rows.csv", pipe, spliced, "odometry", range(len(spliced)), spliced.initial_pose, {})
-        truth = np.array([spliced.groundtruth.pose(i)[:2] for i in range(before, len(spliced))])
-        driven = np.r_[0.0, np.cumsum(np.hypot(*np.diff(truth, axis=0).T))]
+        driven = odometer(spliced, range(before, len(spliced)))
         r = kidnap_row(rows, before)
         r["recovered after m"] = float(driven[r["recovered after frames"]]) if r["recovered after frames"] >= 0 else np.nan
         out.append({"track": track, "unseen": track in UNSEEN, "from": a + before, "to": b, **r})
@@ -227,13 +230,11 @@ def main(argv: Sequence[str] | None = None) -> None:
                     f"correct within 10: {r['correct within 10']}",
                     flush=True,
                 )
-        truth = np.array([rec.groundtruth.pose(i)[:2] for i in range(len(rec))])
-        odometer = np.r_[0.0, np.cumsum(np.hypot(*np.diff(truth, axis=0).T))]
         for motion in MOTIONS:
             for s in spread_frames(len(rec) - args.long_frames - 1, args.long_starts):
                 path = runs / "long" / f"{track}-{motion}-{s}-{args.long_frames}.csv"
                 rows = cached_drive(path, pipe, rec, motion, range(s, s + args.long_frames), None, cache)
-                driven = odometer[s : s + args.long_frames] - odometer[s]
+                driven = odometer(rec, range(s, s + args.long_frames))
                 longs.append({"track": track, "unseen": track in UNSEEN, "motion": motion, "start": s, **long_row(rows, driven)})
                 r = longs[-1]
                 print(
@@ -261,17 +262,20 @@ def main(argv: Sequence[str] | None = None) -> None:
         )
         .reset_index()
     )
+    right = lg["first fix correct"].astype(bool)
+    lg["first fix wrong"] = (lg["first fix frame"] >= 0) & ~right
+    lg["correct after right fix"] = lg["correct after fix"].where(right)
     lsum = (
         lg.groupby(["track", "motion"], sort=False)
         .agg(
             starts=("start", "size"),
             fixed_correct=("first fix correct", "mean"),
-            fixed_wrong=("first fix frame", lambda x: float(((x >= 0) & ~lg.loc[x.index, "first fix correct"]).mean())),
+            fixed_wrong=("first fix wrong", "mean"),
             never_fixed=("first fix frame", lambda x: float((x < 0).mean())),
             first_fix_m_median=("first fix m", "median"),
             first_fix_m_max=("first fix m", "max"),
             false_confidence_starts=("false confidence frames", lambda x: float((x > 0).mean())),
-            correct_after_right_fix=("correct after fix", lambda x: after_right_fix(x, lg)),
+            correct_after_right_fix=("correct after right fix", "mean"),
         )
         .reset_index()
     )

@@ -76,19 +76,12 @@ class Fit:
     known: np.ndarray  # (N,) bool: the frame's points this pose does not put in unknown map regions
     prior: Prior
     seen: ObservableMount | None  # the mount directions freed in the fit
-    pinned: ObservableMount | None  # those the cloud pins apart from the pose, at the fit: readings of the wobble
 
     @property
     def prior_cost(self) -> float:
         dz = self.fit.state - self.prior.mean
         dz[2] = float(wrap_angle(dz[2]))
         return 0.5 * float(dz @ self.prior.information @ dz)
-
-    def update_mount(self, mount: MountFilter) -> None:
-        """Carry the fit's pitch / roll into a hypothesis's mount filter, which learns the wobble's spread from
-        the directions the frame pins, as the tracker's does: at the first guess's spread (2 degrees) a true
-        hypothesis's pitch ran to 3.9 degrees through a bend at constant velocity, its heading and slide with it."""
-        mount.update_from(self.prior, self.fit, self.seen, self.pinned)
 
 
 @dataclass
@@ -198,8 +191,18 @@ class HypothesisSet:
         seen = loc.observable_mount(p, c, state) if loc.field.estimate_mount else None  # the mount belongs to the image
         free = seen is not None and seen.any
         fit = self.field.fit(p, c, state, prior, free_mount=free, observable=seen if free else None)
-        pinned = self.field.observable_mount(p, c, fit.state, loc._weak_pose_information()) if free else None
-        return Fit(fit, known, prior, seen, pinned)
+        return Fit(fit, known, prior, seen)
+
+    def _update_mount(self, f: Fit, mount: MountFilter, pts: np.ndarray, cls: np.ndarray) -> None:
+        """Carry a kept fit's pitch / roll into its hypothesis's mount filter, which learns the wobble's spread
+        from the directions the fit's points pin apart from the pose, as the tracker's does: at the first guess's
+        spread (2 degrees) a true hypothesis's pitch ran to 3.9 degrees through a bend at constant velocity, its
+        heading with it."""
+        pinned = None
+        if f.seen is not None and f.seen.any:
+            p, c = pts[f.known], cls[f.known]
+            pinned = self.field.observable_mount(p, c, f.fit.state, self.loc._weak_pose_information())
+        mount.update_from(f.prior, f.fit, f.seen, pinned)
 
     def _score(self, fits: list[Fit], pts: np.ndarray, cls: np.ndarray) -> list[float]:
         """Each fit's negative log posterior on the same points: those no hypothesis puts in an unknown map region
@@ -252,7 +255,7 @@ class HypothesisSet:
             motion.reset()
             motion.observe(timestamp, f.fit.pose, f.fit.covariance[:3, :3])
             mount = replace(loc.mount_filter)  # a fresh filter: at the calibration, with its spread
-            f.update_mount(mount)
+            self._update_mount(f, mount, pts, cls)
             tracks.append(Track(f.fit.pose, f.fit.covariance[:3, :3], cost, motion, mount, f.fit))
         self.window = None
         self.tracks = self._merge(tracks)
@@ -322,7 +325,7 @@ class HypothesisSet:
             for t, f, cost in zip(alive, fits, self._score(fits, pts, cls) if fits else [], strict=True):
                 t.pose, t.cov, t.fit, t.cost = f.fit.pose, f.fit.covariance[:3, :3], f.fit, cost
                 t.motion.observe(frame.timestamp, f.fit.pose, f.fit.covariance[:3, :3])
-                f.update_mount(t.mount)
+                self._update_mount(f, t.mount, pts, cls)
             self.tracks = self._merge(alive)
         self._previous_bev = feats.bev
         if not self.tracks:  # nothing fits: search the whole map again on the next frame
