@@ -269,6 +269,68 @@ def test_constant_velocity_filters_the_twist_and_ignores_what_the_markings_did_n
     assert np.allclose(model.velocity, before)
 
 
+def _drive_with_biased_odometry(model: MotionModel, frames: int, measured_heading: bool) -> np.ndarray:
+    """Drive a circle at 0.5 m/s, 0.3 rad/s with odometry that reads 3 % long and carries a 0.01 rad/s
+    yaw-rate bias; every frame the estimate is the truth with a cm-level position error and, when
+    `measured_heading`, a heading known to 0.1 deg (else the prediction's heading, as along one arc).
+    Returns the last true pose."""
+    rng = np.random.default_rng(1)
+    dt, twist = 0.1, np.array([0.5, 0.0, 0.3])
+    truth = np.zeros(3)
+    pose, cov = truth.copy(), np.diag([1e-4, 1e-4, 1e-6])
+    model.observe(0.0, pose, cov)
+    for k in range(1, frames + 1):
+        step = twist * dt
+        odometry = np.array([step[0] * 1.03, step[1] * 1.03, step[2] + 0.01 * dt])
+        truth = compose_pose(truth, step)
+        predicted, cov_pred = model.predict(pose, cov, k * dt, odometry)
+        sd = 0.005
+        pose = truth + rng.normal(0, sd, 3) * [1, 1, 0]
+        pose[2] = truth[2] + rng.normal(0, np.radians(0.1)) if measured_heading else predicted[2]
+        cov = np.diag([sd**2, sd**2, np.radians(0.1) ** 2 if measured_heading else cov_pred[2, 2]])
+        model.observe(k * dt, pose, cov)
+    return truth
+
+
+def test_odometry_calibration_is_learnt_from_the_fixes() -> None:
+    """Biased odometry (3 % long, 0.01 rad/s yaw-rate bias) with fixes of position and heading: the model
+    learns both, and its next prediction is closer to the truth than the raw odometry's."""
+    noise = MotionNoise(yaw_bias=0.02, scale=0.05)
+    model = MotionModel(Motion.ODOMETRY, noise, MotionNoise())
+    truth = _drive_with_biased_odometry(model, 100, measured_heading=True)
+    bias, scale = model.calibration
+    assert bias == pytest.approx(0.01, abs=0.002)
+    assert scale == pytest.approx(0.03, abs=0.005)
+    # one more second without fixes, each frame keeping its prediction (as the tracker does on a lost frame)
+    plain = MotionModel(Motion.ODOMETRY, MotionNoise(), MotionNoise())
+    plain.observe(10.0, truth, np.eye(3) * 1e-6)
+    learnt_pose, plain_pose, t = truth.copy(), truth.copy(), 10.0
+    for _ in range(10):
+        t += 0.1
+        odometry = np.array([0.05 * 1.03, 0.0, 0.03 + 0.001])
+        truth = compose_pose(truth, np.array([0.05, 0.0, 0.03]))
+        for m, p in ((model, learnt_pose), (plain, plain_pose)):
+            predicted, cov_pred = m.predict(p, np.eye(3) * 1e-6, t, odometry)
+            m.observe(t, predicted, cov_pred)
+            p[:] = predicted
+    assert abs(learnt_pose[2] - truth[2]) < 0.2 * abs(plain_pose[2] - truth[2])
+    assert np.hypot(*(learnt_pose[:2] - truth[:2])) < 0.3 * np.hypot(*(plain_pose[:2] - truth[:2]))
+
+
+def test_odometry_calibration_off_is_plain_odometry_and_a_free_heading_teaches_no_bias() -> None:
+    """With zero prior spreads the prediction is the odometry composed, to the bit; with estimates whose
+    heading is only the prediction's (an arc that leaves it free), no yaw-rate bias is learnt from them."""
+    off = MotionModel(Motion.ODOMETRY, MotionNoise(), MotionNoise())
+    pose, cov, step = np.array([0.3, -0.2, 0.4]), np.diag([1e-4, 2e-4, 1e-5]), np.array([0.05, 0.001, 0.02])
+    off.observe(0.0, pose, cov)
+    expected = propagate(pose, cov, step, step_covariance(step, 0.1, MotionNoise()))
+    got = off.predict(pose, cov, 0.1, step)
+    assert np.array_equal(got[0], expected[0]) and np.array_equal(got[1], expected[1])
+    model = MotionModel(Motion.ODOMETRY, MotionNoise(yaw_bias=0.02, scale=0.05), MotionNoise())
+    _drive_with_biased_odometry(model, 100, measured_heading=False)
+    assert abs(model.calibration[0]) < 0.002  # the heading was never measured: the bias stays at its prior
+
+
 def test_a_line_cut_by_an_unknown_region_does_not_pull_points_to_its_end() -> None:
     """Beyond a dash's real end a point is pulled to the end; beyond an end made by an unknown region
     (glare, a light streak) it is matched to the line only."""

@@ -1,15 +1,17 @@
 """Motion prediction with a covariance that grows with the distance and turn driven.
 
-`odometry` composes the recording's odometry increments; `constant_velocity` repeats a filtered
-body twist (a Kalman filter on pose and twist); `none` keeps the last pose (the paper); `auto` is
-odometry when the recording has it, else constant velocity. The noise follows AMCL's odometry
-model: per-step standard deviations proportional to the translation and rotation of the step,
-plus a floor per second for what the step itself cannot show (a start, a stop).
+`odometry` composes the recording's odometry increments, corrected by the odometry's calibration (a
+yaw-rate bias, as a gyro has, and a distance scale error, as a worn tyre gives) that a Kalman filter on
+pose and calibration learns from the fixes; `constant_velocity` repeats a filtered body twist (a Kalman
+filter on pose and twist); `none` keeps the last pose (the paper); `auto` is odometry when the
+recording has it, else constant velocity. The noise follows AMCL's odometry model: per-step standard
+deviations proportional to the translation and rotation of the step, plus a floor per second for what
+the step itself cannot show (a start, a stop).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 import numpy as np
@@ -35,6 +37,8 @@ class MotionNoise:
     trans_per_s: float = 0.01  # translation std per second whatever the step (unseen accelerations)
     rot_per_s: float = 0.01  # heading std per second
     start_speed: float = 1.0  # m/s std of the speed before any motion has been seen (constant velocity's first step)
+    yaw_bias: float = 0.0  # rad/s prior std of the odometry's yaw-rate bias, learnt from the fixes (0: not estimated)
+    scale: float = 0.0  # prior std of the odometry's distance scale error, learnt from the fixes (0: not estimated)
 
     def validate(self, prefix: str) -> None:
         for k, v in vars(self).items():
@@ -64,19 +68,57 @@ def propagate(pose: np.ndarray, cov: np.ndarray, step: np.ndarray, step_cov: np.
     return compose(pose, step), f @ cov @ f.T + g @ step_cov @ g.T
 
 
+@dataclass
+class _Learnt:
+    """Parameters the motion filter learns from the estimates (the body twist, or the odometry's
+    calibration): their mean and covariance, and the last estimate's covariance with them."""
+
+    mean: np.ndarray  # (n,)
+    cov: np.ndarray  # (n, n)
+    cross: np.ndarray  # (3, n) covariance of the last pose estimate with the parameters
+
+    @classmethod
+    def prior(cls, sigmas: list[float]) -> _Learnt:
+        return cls(np.zeros(len(sigmas)), np.diag(np.square(sigmas)), np.zeros((3, len(sigmas))))
+
+    def joint(self, cov: np.ndarray) -> np.ndarray:
+        """Covariance of (the last pose estimate with covariance `cov`, the parameters)."""
+        return np.block([[cov, self.cross], [self.cross.T, self.cov]])
+
+    def follow(self, pred: _Prediction, pose: np.ndarray, cov: np.ndarray) -> None:
+        """Take an estimate of the predicted pose: the parameters move by the correction times their
+        correlation with the predicted pose (the Kalman update of the joint state; the estimate informs
+        the pose only)."""
+        p_pp, p_pv, p_vv = pred.joint[:3, :3], pred.joint[:3, 3:], pred.joint[3:, 3:]
+        gain = np.linalg.solve(p_pp, p_pv).T  # parameters from pose: cov_vp cov_pp^-1
+        correction = np.asarray(pose, dtype=np.float64) - pred.pose
+        correction[2] = float(wrap_angle(correction[2]))
+        self.mean = pred.params + gain @ correction
+        self.cov = p_vv - gain @ p_pv + gain @ cov @ gain.T
+        self.cross = cov @ gain.T
+
+
 @dataclass(frozen=True)
 class _Prediction:
-    """A constant-velocity prediction: the joint mean and covariance of (pose, body twist) it made."""
+    """A prediction of the joint state: its pose, the parameters it used and the covariance of both."""
 
     timestamp: float
+    kind: Motion  # constant velocity (parameters: the body twist) or odometry (its calibration)
     pose: np.ndarray  # (3,) predicted pose
-    velocity: np.ndarray  # (3,) body twist (vx, vy, yaw rate) per second
-    joint: np.ndarray  # (6, 6) covariance of (pose, twist)
+    params: np.ndarray  # (3,) body twist (vx, vy, yaw rate) per second, or (2,) yaw-rate bias rad/s, scale error
+    joint: np.ndarray  # covariance of (pose, parameters)
 
 
 @dataclass
 class MotionModel:
     """Predicts the next pose from odometry or from a filtered velocity.
+
+    Odometry is a Kalman filter on (pose, calibration): the calibration is constant with the prior spread of
+    `odometry_noise.yaw_bias` and `.scale` and, as the twist below, moves by a correction times its
+    correlation with the pose: a heading fixed by the markings after a bend tells the yaw-rate bias, a
+    longitudinal fix after some driving the scale. Where the markings leave a direction free (along one arc:
+    heading and slide together) the correction is mostly prior and the calibration learns little from it;
+    there its corrected odometry carries the pose.
 
     Constant velocity is a Kalman filter on (pose, body twist): the twist is a random walk
     (`trans_per_s`, `rot_per_s` per square-root second) and each registration informs the pose only,
@@ -99,10 +141,9 @@ class MotionModel:
         return self.kind
 
     def reset(self) -> None:
-        n = self.velocity_noise
-        self._velocity = np.zeros(3)
-        self._velocity_cov = np.diag([n.start_speed**2, n.start_speed**2, n.rot_per_s**2])
-        self._cross = np.zeros((3, 3))  # covariance of the last pose estimate with the twist
+        n, o = self.velocity_noise, self.odometry_noise
+        self._twist = _Learnt.prior([n.start_speed, n.start_speed, n.rot_per_s])
+        self._calibration = _Learnt.prior([o.yaw_bias, o.scale])  # yaw-rate bias (rad/s), distance scale error
         self._prediction: _Prediction | None = None
         self._last_t: float | None = None
         self._updates = 0
@@ -115,24 +156,28 @@ class MotionModel:
     @property
     def velocity(self) -> np.ndarray:
         """The filtered body twist (vx, vy, yaw rate) per second."""
-        return self._velocity.copy()
+        return self._twist.mean.copy()
+
+    @property
+    def calibration(self) -> np.ndarray:
+        """The odometry's learnt calibration: (yaw-rate bias rad/s, distance scale error); odometry reads
+        (1 + scale) x the distance and adds the bias to its yaw rate."""
+        return self._calibration.mean.copy()
 
     def observe(self, timestamp: float, pose: np.ndarray, cov: np.ndarray | None = None) -> None:
         """Take this frame's estimate (and its covariance; None: exact): the twist follows the correction."""
         pred = self._prediction
         self._prediction = None
         self._last_t = float(timestamp)
+        for learnt in (self._twist, self._calibration):  # the estimate is correlated only with what predicted it
+            learnt.cross = np.zeros_like(learnt.cross)
         if pred is None or pred.timestamp != timestamp:
-            self._cross = np.zeros((3, 3))
             return
         c = np.zeros((3, 3)) if cov is None else np.asarray(cov, dtype=np.float64)
-        p_pp, p_pv, p_vv = pred.joint[:3, :3], pred.joint[:3, 3:], pred.joint[3:, 3:]
-        gain = np.linalg.solve(p_pp, p_pv).T  # twist from pose: cov_vp cov_pp^-1
-        correction = np.asarray(pose, dtype=np.float64) - pred.pose
-        correction[2] = float(wrap_angle(correction[2]))
-        self._velocity = pred.velocity + gain @ correction
-        self._velocity_cov = p_vv - gain @ p_pv + gain @ c @ gain.T
-        self._cross = c @ gain.T
+        if pred.kind == Motion.ODOMETRY:
+            self._calibration.follow(pred, pose, c)
+            return
+        self._twist.follow(pred, pose, c)
         self._updates += 1
 
     def widen(self, factor: float) -> None:
@@ -140,7 +185,7 @@ class MotionModel:
         twist alike, so that the twist follows the larger correction (entering a bend)."""
         if self._prediction is not None:
             pred = self._prediction
-            self._prediction = _Prediction(pred.timestamp, pred.pose, pred.velocity, pred.joint * factor)
+            self._prediction = replace(pred, joint=pred.joint * factor)
 
     def predict(
         self, pose: np.ndarray, cov: np.ndarray, timestamp: float, odometry_step: np.ndarray | None
@@ -151,19 +196,40 @@ class MotionModel:
         if kind == Motion.ODOMETRY:
             require(odometry_step is not None, "localizer.motion", "odometry needs odometry.csv in the recording")
             assert odometry_step is not None
-            return propagate(pose, cov, odometry_step, step_covariance(odometry_step, dt, self.odometry_noise))
+            pose, cov = np.asarray(pose, dtype=np.float64), np.asarray(cov, dtype=np.float64)
+            return self._predict_odometry(pose, cov, timestamp, dt, odometry_step)
         if kind == Motion.NONE:
             zero = np.zeros(3)
             return propagate(pose, cov, zero, step_covariance(zero, dt, self.velocity_noise))
         return self._predict_velocity(np.asarray(pose, dtype=np.float64), np.asarray(cov, dtype=np.float64), timestamp, dt)
 
+    def _predict_odometry(
+        self, pose: np.ndarray, cov: np.ndarray, timestamp: float, dt: float, step: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The odometry step with its calibration taken out: the joint (pose, calibration) prediction."""
+        cal = self._calibration
+        bias, scale = cal.mean
+        corrected = np.array([step[0] * (1.0 - scale), step[1] * (1.0 - scale), step[2] - bias * dt])
+        noise = step_covariance(corrected, dt, self.odometry_noise)
+        if not cal.cov.any():  # no calibration estimated: plain odometry
+            return propagate(pose, cov, corrected, noise)
+        f, g = composition_jacobians(pose, corrected)
+        d_step = np.array([[0.0, -step[0]], [0.0, -step[1]], [-dt, 0.0]])  # d corrected / d (bias, scale)
+        jac = np.block([[f, g @ d_step], [np.zeros((2, 3)), np.eye(2)]])
+        joint = jac @ cal.joint(cov) @ jac.T
+        joint[:3, :3] += g @ noise @ g.T
+        predicted = compose(pose, corrected)
+        self._prediction = _Prediction(float(timestamp), Motion.ODOMETRY, predicted, cal.mean.copy(), joint)
+        return predicted, joint[:3, :3].copy()
+
     def _predict_velocity(self, pose: np.ndarray, cov: np.ndarray, timestamp: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Constant twist over `dt`: the joint (pose, twist) prediction of the Kalman filter."""
         n = self.velocity_noise
-        step = self._velocity * dt
+        twist = self._twist
+        step = twist.mean * dt
         f, g = composition_jacobians(pose, step)
         jac = np.block([[f, g * dt], [np.zeros((3, 3)), np.eye(3)]])
-        joint = np.block([[cov, self._cross], [self._cross.T, self._velocity_cov]])
+        joint = twist.joint(cov)
         slip = step_covariance(step, dt, MotionNoise(n.trans_per_m, n.rot_per_rad, n.rot_per_m, 0.0, 0.0))
         walk = np.diag([n.trans_per_s**2, n.trans_per_s**2, n.rot_per_s**2]) * dt  # twist random walk
         noise = np.zeros((6, 6))
@@ -173,5 +239,5 @@ class MotionModel:
         noise[3:, 3:] = walk
         joint = jac @ joint @ jac.T + noise
         predicted = compose(pose, step)
-        self._prediction = _Prediction(float(timestamp), predicted, self._velocity.copy(), joint)
+        self._prediction = _Prediction(float(timestamp), Motion.CONSTANT_VELOCITY, predicted, twist.mean.copy(), joint)
         return predicted, joint[:3, :3].copy()

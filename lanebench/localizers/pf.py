@@ -83,7 +83,7 @@ class PFSettings:
     """Knobs of the particle filter (AMCL's names where AMCL has the knob); distances come from the map."""
 
     motion: str = "auto"  # auto | odometry | constant_velocity
-    odometry_noise: MotionNoise = field(default_factory=MotionNoise)
+    odometry_noise: MotionNoise = field(default_factory=lambda: RobustSettings().odometry_noise)  # calibration learnt too
     # the robust tracker's, but a tighter turn-rate walk: the particles spread by the step's noise, and 2 rad/s/sqrt(s)
     # spreads them past the bend (measured: fewer frames within 5 cm / 2 deg without odometry)
     velocity_noise: MotionNoise = field(default_factory=lambda: replace(RobustSettings().velocity_noise, rot_per_s=0.5))
