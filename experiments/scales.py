@@ -4,6 +4,7 @@ One default config for all three (every metric knob derived from the recording's
 map resolution and camera height: lanebench/scale.py), no per-recording tuning. Success is the issue's bar:
 within 5 cm / 2° on the tape and Duckietown presets, within 0.5 m / 2° on the road preset. One variant per
 small preset was not used in development (another track shape, another camera height): the generalisation check.
+The robust tracker also runs with its odometry taken as read (no learnt calibration): that part's ablation.
 Writes results/scales.md (and .csv).
 
     python experiments/scales.py            # a lap of each preset (about 10 minutes on 2 cores)
@@ -13,6 +14,7 @@ Writes results/scales.md (and .csv).
 from __future__ import annotations
 
 import json
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -38,7 +40,17 @@ PRESETS: dict[str, tuple[tuple[str, ...], float, bool]] = {  # name: (world over
         True,
     ),
 }
-LOCALIZERS = {"robust": ("localizer=robust",), "paper (faithful)": ("localizer=paper",)}
+LOCALIZERS = {
+    "robust": ("localizer=robust",),
+    # the ablation of the odometry's learnt calibration: the odometry composed as it reads
+    "robust, odometry as read": ("localizer=robust", "localizer.odometry_noise.yaw_bias=0", "localizer.odometry_noise.scale=0"),
+    "paper (faithful)": ("localizer=paper",),
+}
+
+
+def slug(name: str) -> str:
+    """A directory name for a preset or localizer."""
+    return re.sub(r"\W+", "_", name).strip("_")
 
 
 def derived_values(out: Path) -> dict:
@@ -56,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         for name, overrides in LOCALIZERS.items():
             strict = (f"metrics.success.position_m={bar:g}", "metrics.success.heading_deg=2.0")
             base = ("dataset=synthetic", *world, f"dataset.world.fps={FPS:g}", *frames)
-            out = runs / preset.replace(" ", "_").replace(",", "").replace("/", "_") / name.split()[0]
+            out = runs / slug(preset) / slug(name)
             summary, table = run_cached([*base, *overrides, *strict, *QUIET], out)
             scale = derived_values(out)
             rows.append(
@@ -80,7 +92,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     notes = (
         f"{FPS:g} fps, one lap (or --smoke: 20 frames), odometry available (motion=auto). Success: position error under "
         "the bar and heading error < 2°. `unseen`: variants not run during development. lane / marking / map: what the "
-        "run derived its knobs from (marking: measured on the map). ms/frame: median wall time per frame on a loaded machine."
+        "run derived its knobs from (marking: measured on the map). ms/frame: median wall time per frame on a loaded machine. "
+        "`robust, odometry as read`: the robust tracker without the odometry calibration it learns from its fixes "
+        "(localizer.odometry_noise.yaw_bias=0, .scale=0): the generator's odometry reads 2 % long with a 0.004 rad/s "
+        "yaw-rate bias, and where the markings leave the heading free (Duckietown's arcs) that bias held the tracker off."
     )
     write_table(pd.DataFrame(rows), args.out, "scales", command("scales.py", args), notes)
 

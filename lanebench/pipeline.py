@@ -273,6 +273,8 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     onboard = replace(onboard, colours=colours)
     if cfg.localizer.get("polyfit") is False:  # the robust tracker keeps every marking blob (see conf/localizer/robust.yaml)
         onboard = replace(onboard, polyfit=replace(onboard.polyfit, enabled=False))
+    if (k := cfg.localizer.get("floor_smoothing_px")) is not None:  # the robust tracker's and the pf's onboard floor level
+        onboard = replace(onboard, segmentation=replace(onboard.segmentation, floor_smoothing_px=int(k)))
     extractor = OnboardExtractor(bev, onboard)
     factor = cfg.extractor.onboard.scale
     if factor == "auto":

@@ -101,6 +101,27 @@ def test_voxel_downsample_keeps_one_mean_per_cell() -> None:
     assert np.allclose(sorted(out[:, 0]), [0.0025, 0.051])
 
 
+def test_a_dark_noisy_floor_is_not_paint_once_its_level_is_taken_on_the_smoothed_brightness() -> None:
+    """On a dark floor (58 grey, noise sigma 3.5: Duckietown's foam) the opening's erosion finds a pixel some 3
+    sigma below the floor's level within its disc, and 1.25 x that passes a share of the raw noise as paint;
+    with the level taken on a 3x3 box average the floor stays floor and the line stays whole."""
+    res = 0.005
+    h, w = 160, 240
+    rng = np.random.default_rng(0)
+    noise = cv2.GaussianBlur(rng.standard_normal((h, w)), (0, 0), 0.5)  # a camera's slightly correlated noise
+    floor = 58 + 3.5 * noise / noise.std()
+    cols = np.mgrid[0:h, 0:w][1]
+    line = np.abs(cols - w / 2) < 5
+    bgr = np.repeat(np.clip(np.where(line, 200.0, floor), 0, 255).astype(np.uint8)[..., None], 3, axis=2)
+    valid = np.ones((h, w), bool)
+    away = ~cv2.dilate(line.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    raw, _, _ = marking_masks(bgr, valid, res, WhiteSegmentation(max_line_width=0.09), yellow=False)
+    smooth, _, _ = marking_masks(bgr, valid, res, WhiteSegmentation(max_line_width=0.09, floor_smoothing_px=3), yellow=False)
+    assert (raw[away] > 0).mean() > 0.005  # the raw level lets the noise through
+    assert (smooth[away] > 0).mean() < 0.2 * (raw[away] > 0).mean()
+    assert (smooth[line] > 0).mean() > 0.99
+
+
 def test_local_background_ignores_the_unseen_ground_at_the_apex_of_the_view() -> None:
     """A BEV's view is a triangle that narrows to its apex next to the car, narrower there than the background
     disc: measured over the black unseen ground too, the local background at the apex is the black fill and the

@@ -5,7 +5,10 @@ The local background of every pixel is the
 morphological opening of the brightness with a disc wider than any marking (thin bright
 strokes vanish from it; floor gradients, glare and wide white objects stay). A marking pixel
 is brighter than (1 + contrast_threshold) times its local background: a ratio, so the test
-follows exposure changes and still finds tape inside unsaturated reflections.
+follows exposure changes and still finds tape inside unsaturated reflections. The opening's erosion
+takes the darkest pixel within the disc, which in raw image noise lies some 3 sigma below the floor's
+level; `floor_smoothing_px` box-averages the brightness first (k x k pixels divide that bias by k), so a
+dark, noisy floor (Duckietown's foam tiles) does not pass its own noise as paint.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ class WhiteSegmentation:
     min_cluster_area: float = 0.0005  # m²; smaller connected blobs are noise
     yellow_hue_deg: tuple[float, float] = (35.0, 70.0)  # HSV hue range of yellow paint and tape (degrees)
     min_yellow_saturation: float = 0.35  # HSV saturation 0..1 a yellow marking has at least
+    floor_smoothing_px: int = 1  # box average (k x k px) of the brightness the floor level is opened from (1: raw)
 
     def validate(self, prefix: str) -> None:
         require(self.max_line_width > 0, f"{prefix}.max_line_width", "must be > 0")
@@ -37,6 +41,7 @@ class WhiteSegmentation:
         require(self.contrast_threshold > 0, f"{prefix}.contrast_threshold", "must be > 0")
         require(0 < self.max_saturation <= 1, f"{prefix}.max_saturation", "must be in (0, 1]")
         require(self.min_cluster_area >= 0, f"{prefix}.min_cluster_area", "must be >= 0")
+        require(self.floor_smoothing_px >= 1, f"{prefix}.floor_smoothing_px", "must be >= 1 (1: the raw brightness)")
 
 
 def brightness_and_saturation(bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,7 +78,9 @@ def marking_masks(
     """(white mask, yellow mask or None when not asked for, local background brightness): both colours pass the
     same contrast test against the local background; white is unsaturated, yellow saturated and of yellow hue."""
     value, vmin = brightness_and_saturation(bgr)
-    background = local_background(value, resolution, cfg.max_line_width, valid)
+    k = cfg.floor_smoothing_px
+    floor = cv2.blur(value, (k, k)) if k > 1 else value
+    background = local_background(floor, resolution, cfg.max_line_width, valid)
     v = value.astype(np.float32)
     bright = v > np.float32(1.0 + cfg.contrast_threshold) * np.maximum(background, 8).astype(np.float32)
     bright &= valid

@@ -13,7 +13,8 @@ from lanebench.localizers.pf import ParticleFilter, PFSettings
 from lanebench.localizers.robust import RobustLocalizer, RobustSettings
 
 LOCALIZERS = ("paper", "robust", "pf")
-SHARED_KEYS = ("name", "init", "initial_pose", "init_perturbation", "polyfit", "clean_map")  # read by the run, not by a method
+# read by the run, not by a method
+SHARED_KEYS = ("name", "init", "initial_pose", "init_perturbation", "polyfit", "clean_map", "floor_smoothing_px")
 
 __all__ = [
     "LOCALIZERS",
