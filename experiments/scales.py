@@ -29,6 +29,7 @@ PRESETS: dict[str, tuple[tuple[str, ...], float, bool]] = {  # name: (world over
     "tape": (("dataset.world.preset=tape",), 0.05, False),
     "duckietown": (("dataset.world.preset=duckietown",), 0.05, False),
     "road": (("dataset.world.preset=road",), 0.5, False),
+    **{f"duckietown, seed {k}": (("dataset.world.preset=duckietown", f"seed={k}"), 0.05, False) for k in range(1, 5)},
     "duckietown, 6x3 tiles, camera 0.13 m": (
         ("dataset.world.preset=duckietown", "dataset.world.track=tiles6x3", "dataset.world.mount_z=0.13"),
         0.05,
@@ -93,6 +94,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"{FPS:g} fps, one lap (or --smoke: 20 frames), odometry available (motion=auto). Success: position error under "
         "the bar and heading error < 2°. `unseen`: variants not run during development. lane / marking / map: what the "
         "run derived its knobs from (marking: measured on the map). ms/frame: median wall time per frame on a loaded machine. "
+        "`duckietown, seed k`: other worlds of the preset (`seed=k`: wander, speed, wobble, exposure, clutter). "
         "`robust, odometry as read`: the robust tracker without the odometry calibration it learns from its fixes "
         "(localizer.odometry_noise.yaw_bias=0, .scale=0): the generator's odometry reads 2 % long with a 0.004 rad/s "
         "yaw-rate bias, and where the markings leave the heading free (Duckietown's arcs) that bias held the tracker off."
