@@ -13,7 +13,7 @@ odometry_noise:               # std per step (AMCL-style), drawn per particle
   trans_per_s: 0.01
   rot_per_s: 0.01
   start_speed: 1.0
-  yaw_bias: 0.02              # rad/s: prior std of the odometry's yaw-rate bias, learnt from the estimates (the robust tracker's)
+  yaw_bias: 0.01              # rad/s: prior std of the odometry's yaw-rate bias, learnt from the estimates (the robust tracker's)
   scale: 0.05                 # prior std of the odometry's distance scale error, learnt
 velocity_noise:               # the same for constant velocity (the robust tracker's values, but a tighter turn-rate walk: see pf.py)
   trans_per_m: 0.1

@@ -14,7 +14,7 @@ odometry_noise:               # std per step (AMCL-style): grows with distance a
   trans_per_s: auto           # metres per second, whatever the step (tape: 0.01)
   rot_per_s: 0.01             # radians per second
   start_speed: 1.0            # m/s (unused by odometry)
-  yaw_bias: 0.02              # rad/s: prior std of the odometry's yaw-rate bias (a gyro's), learnt from the fixes; 0: not estimated
+  yaw_bias: 0.01              # rad/s (0.6 deg/s): prior std of the odometry's yaw-rate bias (a MEMS gyro's order), learnt from the fixes; 0: not estimated
   scale: 0.05                 # prior std of the odometry's distance scale error (tyre wear, wheel slip), learnt; 0: not estimated
 velocity_noise:               # the same for constant velocity (repeats the last estimated motion)
   trans_per_m: 0.1

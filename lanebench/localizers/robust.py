@@ -76,7 +76,7 @@ class RobustSettings:
 
     motion: str = "auto"  # auto | odometry | constant_velocity | none
     # the odometry's calibration is learnt: a yaw-rate bias of a MEMS gyro's order, a few % of distance scale
-    odometry_noise: MotionNoise = field(default_factory=lambda: MotionNoise(yaw_bias=0.02, scale=0.05))
+    odometry_noise: MotionNoise = field(default_factory=lambda: MotionNoise(yaw_bias=0.01, scale=0.05))
     velocity_noise: MotionNoise = field(
         default_factory=lambda: MotionNoise(trans_per_m=0.1, rot_per_rad=0.1, rot_per_m=0.05, trans_per_s=0.1, rot_per_s=2.0)
     )
