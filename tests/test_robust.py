@@ -393,6 +393,10 @@ def test_robust_tracks_a_short_recording_the_paper_does_not(synthetic_recording:
     assert table[["x", "y", "yaw", "cov_xx", "cov_yy", "cov_yawyaw"]].notna().all().all()
     assert set(table.status) <= {"ok", "degenerate", "lost"} and (table.status == "ok").mean() > 0.9
     assert {"pitch_error_deg_median", "nees_mean"} <= set(robust)
+    # the odometry's learnt calibration is reported from the first odometry prediction on (frame 0 has none)
+    assert table.odom_yaw_bias.iloc[0] != table.odom_yaw_bias.iloc[0]
+    assert table[["odom_yaw_bias", "odom_scale"]].iloc[1:].notna().all().all()
+    assert abs(table.odom_scale.iloc[-1]) < 0.05 and abs(table.odom_yaw_bias.iloc[-1]) < 0.01  # within the priors
 
 
 def test_paper_localizer_with_the_mount_estimated(synthetic_recording: Path, tmp_path: Path) -> None:

@@ -75,6 +75,7 @@ class Localizer(Protocol):
 # per_frame.csv columns every registration-based method reports (its Estimate.numbers keys)
 FIT_COLUMNS = ("nn_rmse_m", "inlier_rmse_m", "fitness", "iterations", "converged", "n_source", "n_skipped")
 MOUNT_COLUMNS = ("pitch_offset_deg", "roll_offset_deg")  # the per-frame camera mount estimate, where a method makes one
+CALIBRATION_COLUMNS = ("odom_yaw_bias", "odom_scale")  # the odometry's learnt yaw-rate bias (rad/s) and scale error
 
 _COV_INDEX = {"xx": (0, 0), "xy": (0, 1), "xyaw": (0, 2), "yy": (1, 1), "yyaw": (1, 2), "yawyaw": (2, 2)}
 COVARIANCE_COLUMNS = tuple(f"cov_{n}" for n in _COV_INDEX)

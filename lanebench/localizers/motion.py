@@ -144,6 +144,7 @@ class MotionModel:
         n, o = self.velocity_noise, self.odometry_noise
         self._twist = _Learnt.prior([n.start_speed, n.start_speed, n.rot_per_s])
         self._calibration = _Learnt.prior([o.yaw_bias, o.scale])  # yaw-rate bias (rad/s), distance scale error
+        self._calibration_estimated = bool(self._calibration.cov.any())
         self._prediction: _Prediction | None = None
         self._last_t: float | None = None
         self._updates = 0
@@ -157,6 +158,12 @@ class MotionModel:
     def velocity(self) -> np.ndarray:
         """The filtered body twist (vx, vy, yaw rate) per second."""
         return self._twist.mean.copy()
+
+    def calibration_columns(self, kind: Motion) -> dict[str, float]:
+        """per_frame.csv's learnt odometry calibration (NaN unless this frame's prediction was calibrated odometry)."""
+        learnt = kind == Motion.ODOMETRY and self._calibration_estimated
+        bias, scale = self._calibration.mean if learnt else (np.nan, np.nan)
+        return {"odom_yaw_bias": float(bias), "odom_scale": float(scale)}
 
     @property
     def calibration(self) -> np.ndarray:
@@ -211,7 +218,7 @@ class MotionModel:
         bias, scale = cal.mean
         corrected = np.array([step[0] * (1.0 - scale), step[1] * (1.0 - scale), step[2] - bias * dt])
         noise = step_covariance(corrected, dt, self.odometry_noise)
-        if not cal.cov.any():  # no calibration estimated: plain odometry
+        if not self._calibration_estimated:  # plain odometry
             return propagate(pose, cov, corrected, noise)
         f, g = composition_jacobians(pose, corrected)
         d_step = np.array([[0.0, -step[0]], [0.0, -step[1]], [-dt, 0.0]])  # d corrected / d (bias, scale)

@@ -46,7 +46,15 @@ from lanebench.features.onboard import OnboardExtractor
 from lanebench.features.segment import grid_downsample
 from lanebench.geometry import relative, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
-from lanebench.localizers.base import COVARIANCE_COLUMNS, FIT_COLUMNS, Estimate, FrameInput, ViewData, covariance_columns
+from lanebench.localizers.base import (
+    CALIBRATION_COLUMNS,
+    COVARIANCE_COLUMNS,
+    FIT_COLUMNS,
+    Estimate,
+    FrameInput,
+    ViewData,
+    covariance_columns,
+)
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, composition_jacobians, step_covariance
 from lanebench.localizers.mount import MountFilter
 from lanebench.localizers.robust import RobustSettings, marking_points
@@ -73,6 +81,7 @@ COLUMNS = (
     "degeneracy",
     "pitch_offset_deg",
     "roll_offset_deg",
+    *CALIBRATION_COLUMNS,
     *COVARIANCE_COLUMNS,
 )
 CHUNK_LOOKUPS = 400_000  # particle x point lookups per likelihood batch (bounds memory at global start)
@@ -522,6 +531,7 @@ class ParticleFilter:
             "degeneracy": degeneracy,
             "pitch_offset_deg": float(np.degrees(mount[0])),
             "roll_offset_deg": float(np.degrees(mount[1])),
+            **self.motion.calibration_columns(self._resolved),
             **covariance_columns(cov),
         }
         view = ViewData(moved, particles=cloud)
@@ -573,6 +583,7 @@ class ParticleFilter:
         self._counts.append(len(self.particles))
         numbers = {"n_source": 0, "n_skipped": n_skipped, "fitness": 0.0, "n_particles": len(self.particles)}
         numbers.update(covariance_columns(post.covariance))
+        numbers.update(self.motion.calibration_columns(self._resolved))
         view = ViewData(np.zeros((0, 2)), particles=self.particles.copy())
         return Estimate(frame.index, post.mean, predicted, status, post.covariance, numbers, view, time.perf_counter() - t0)
 

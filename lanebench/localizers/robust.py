@@ -31,6 +31,7 @@ from lanebench.features.segment import grid_downsample
 from lanebench.geometry import compose, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass, with_colour
 from lanebench.localizers.base import (
+    CALIBRATION_COLUMNS,
     COVARIANCE_COLUMNS,
     FIT_COLUMNS,
     MOUNT_COLUMNS,
@@ -60,6 +61,7 @@ COLUMNS = (
     "innovation_nis",
     "degeneracy",
     *MOUNT_COLUMNS,
+    *CALIBRATION_COLUMNS,
     *COVARIANCE_COLUMNS,
     "n_hypotheses",
     "best_probability",
@@ -316,6 +318,7 @@ class RobustLocalizer:
             "degeneracy": degeneracy,
             "pitch_offset_deg": float(np.degrees(best.mount[0])),
             "roll_offset_deg": float(np.degrees(best.mount[1])),
+            **self.motion.calibration_columns(self._resolved),
             **covariance_columns(cov),
         }
         view = ViewData(self.field.mount.apply(pts, best.mount), initial_guesses=np.array(starts))
@@ -447,6 +450,7 @@ class RobustLocalizer:
         self._pose, self._cov = predicted, cov
         self.motion.observe(frame.timestamp, predicted, cov)
         numbers = {"n_source": 0, "n_skipped": n_skipped, "fitness": 0.0, **covariance_columns(cov)}
+        numbers.update(self.motion.calibration_columns(self._resolved))
         return Estimate(
             frame.index, predicted.copy(), predicted, status, cov, numbers, ViewData(np.zeros((0, 2))), time.perf_counter() - t0
         )
