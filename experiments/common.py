@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -60,6 +61,11 @@ def runs_dir(args: argparse.Namespace, name: str, default: Path | None = None) -
     if args.smoke:
         return Path(args.out) / "runs" / name
     return default or Path("outputs/experiments") / name
+
+
+def slug(name: str) -> str:
+    """A variant's, preset's or localizer's name as a folder name."""
+    return re.sub(r"[^\w.+-]+", "_", name).strip("_")
 
 
 def command(script: str, args: argparse.Namespace, extra: str = "") -> str:

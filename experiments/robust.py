@@ -14,7 +14,6 @@ robust_ablation.md, pf_ablation.md and robust.png.
 
 from __future__ import annotations
 
-import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import QUIET, command, parser, run_cached, runs_dir, save_figure, write_table
+from common import QUIET, command, parser, run_cached, runs_dir, save_figure, slug, write_table
 
 TRACKS = ("oval", "kidney", "rectangle")
 UNSEEN = ("trefoil",)
@@ -55,11 +54,6 @@ PF_ABLATIONS = {
     "- local refinement (the particles' mode mean reported)": ("localizer.refine=false",),
     "- mount estimation (camera.yaml pitch)": ("localizer.mount=fixed",),
 }
-
-
-def slug(name: str) -> str:
-    """A variant's name as a folder name."""
-    return re.sub(r"[^\w.+-]+", "_", name).strip("_")
 
 
 def row(summary: dict, table: pd.DataFrame) -> dict:

@@ -14,7 +14,6 @@ Writes results/scales.md (and .csv).
 from __future__ import annotations
 
 import json
-import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import QUIET, command, parser, run_cached, runs_dir, write_table
+from common import QUIET, command, parser, run_cached, runs_dir, slug, write_table
 
 FPS = 10.0
 PRESETS: dict[str, tuple[tuple[str, ...], float, bool]] = {  # name: (world overrides, position bar m, unseen)
@@ -47,11 +46,6 @@ LOCALIZERS = {
     "robust, odometry as read": ("localizer=robust", "localizer.odometry_noise.yaw_bias=0", "localizer.odometry_noise.scale=0"),
     "paper (faithful)": ("localizer=paper",),
 }
-
-
-def slug(name: str) -> str:
-    """A directory name for a preset or localizer."""
-    return re.sub(r"\W+", "_", name).strip("_")
 
 
 def derived_values(out: Path) -> dict:

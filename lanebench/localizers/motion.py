@@ -18,6 +18,7 @@ import numpy as np
 
 from lanebench.errors import require
 from lanebench.geometry import compose, wrap_angle
+from lanebench.localizers.base import CALIBRATION_COLUMNS
 
 
 class Motion(StrEnum):
@@ -163,7 +164,7 @@ class MotionModel:
         """per_frame.csv's learnt odometry calibration (NaN unless this frame's prediction was calibrated odometry)."""
         learnt = kind == Motion.ODOMETRY and self._calibration_estimated
         bias, scale = self._calibration.mean if learnt else (np.nan, np.nan)
-        return {"odom_yaw_bias": float(bias), "odom_scale": float(scale)}
+        return dict(zip(CALIBRATION_COLUMNS, (float(bias), float(scale)), strict=True))
 
     @property
     def calibration(self) -> np.ndarray:

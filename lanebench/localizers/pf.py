@@ -50,6 +50,7 @@ from lanebench.localizers.base import (
     CALIBRATION_COLUMNS,
     COVARIANCE_COLUMNS,
     FIT_COLUMNS,
+    MOUNT_COLUMNS,
     Estimate,
     FrameInput,
     ViewData,
@@ -79,8 +80,7 @@ COLUMNS = (
     "pf_y",
     "pf_yaw",
     "degeneracy",
-    "pitch_offset_deg",
-    "roll_offset_deg",
+    *MOUNT_COLUMNS,
     *CALIBRATION_COLUMNS,
     *COVARIANCE_COLUMNS,
 )
