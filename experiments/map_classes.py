@@ -5,7 +5,8 @@ dashed paint), so a solid line the map calls dashed matches nothing onboard, and
 For every built-in track (and the unseen trefoil and teardrop) in `--seeds` worlds (`seed=0..N-1`: other
 clutter, glare, light streaks and exposure) and for experiments/scales.py's presets and variants, the map is built as every run
 builds it (`lanebench.lanemap.LaneMap`) and compared pixel by pixel with `truth/map_labels.png`: the
-share of the true solid paint the map keeps as dashed, and of the true dashed paint it keeps as solid;
+share of the true solid paint the map keeps as dashed, and of the true dashed paint it keeps as solid, and
+of all its kept paint the share it keeps as either class (where a dash meets a solid line in line with it);
 beside them the dash length and period the map measured. Writes results/map_classes.md (and .csv).
 
     python experiments/map_classes.py            # 4 seeds (about 10 minutes, recordings generated once)
@@ -45,6 +46,7 @@ def classes_row(world: Sequence[str]) -> dict[str, float]:
     return {
         "solid kept as dashed": float(np.mean(lanemap.classes[solid] == LineClass.DASHED)) if solid.any() else np.nan,
         "dashed kept as solid": float(np.mean(lanemap.classes[dashed] == LineClass.SOLID)) if dashed.any() else np.nan,
+        "kept as either": float(np.mean(lanemap.classes[kept] == LineClass.UNKNOWN)) if kept.any() else np.nan,
         "dash length m": lanemap.stats.dash_length,
         "dash period m": lanemap.stats.dash_period,
     }
@@ -71,9 +73,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         )
     notes = (
         "Shares of the generator's true solid (dashed) marking pixels that the map keeps and labels dashed (solid); "
-        "paint the map drops is not counted. Dash length and period: measured from the map (the tape-scale tracks "
+        "paint the map drops is not counted. Kept as either: the share of the kept paint labelled either class (a dash in "
+        "line with a solid line, and that line's paint near it; all of a line with such dashes at both ends: a merged "
+        "dash run). Dash length and period: measured from the map (the tape-scale tracks "
         "paint 0.15 m dashes every 0.30 m). The split rule (dash pattern) was written for the oval's seed 2 and the "
-        "rectangle's and trefoil's seed 1, and chosen over a variant by this table's numbers: no world here is unseen."
+        "rectangle's and trefoil's seed 1, and chosen over a variant by this table's numbers: no world here is unseen. "
+        "The either rule and the dash pattern per colour were written for the rectangle's and trefoil's seed 0 and "
+        "Duckietown's seeds 1, 2 and 4 (a tight 45 degree bound and a dash's elongation after the oval's seed 0 and "
+        "the road preset, where a first version relabelled sound paint)."
     )
     write_table(pd.DataFrame(rows), args.out, "map_classes", command("map_classes.py", args), notes)
 

@@ -38,7 +38,8 @@ STRIP_ROWS = 2048  # rows per strip when labelling components (cut only on empty
 
 
 class LineClass(IntEnum):
-    """Marking classes; UNKNOWN onboard points are matched against every marking."""
+    """Marking classes; UNKNOWN onboard points are matched against every marking, and UNKNOWN map paint (a dash
+    and a solid line in line: one is the other's mislabelled piece) by points of either class."""
 
     SOLID = 0
     DASHED = 1
@@ -234,6 +235,88 @@ def _touching(region: np.ndarray | None, labels: np.ndarray, n: int, mask: np.nd
     return out
 
 
+def _ambiguous_ends(
+    mask: np.ndarray, comps: _Components, comp_class: np.ndarray, period_px: float, width_px: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the map pixels whose line class the map cannot tell: a dash in line with a solid
+    line, within one dash period beyond the dash's end, and that line's paint within one period of where they
+    meet (all of it where dashes meet it at both ends). Either is the other's mislabelled piece: dashes merged
+    into one long blob by a light streak read as a solid line between the dashes of their run, a solid line
+    cut short by glare reads as a dash beside the rest of it. Matched as either class, such paint fits a camera
+    that reads it right; a solid line beside dashes (a lane width away) is not in line with them."""
+    rows, cols, comp = [], [], []
+    for r0, r1, offset, lab in comps.strips:
+        rr, cc = np.nonzero(mask[r0:r1])
+        rows.append(rr + r0)
+        cols.append(cc)
+        comp.append(offset + lab)
+    r, c, k = (np.concatenate(a) if a else np.zeros(0, np.int64) for a in (rows, cols, comp))
+    kind = comp_class[k]
+    solid, dash = np.flatnonzero(kind == LineClass.SOLID), np.flatnonzero(kind == LineClass.DASHED)
+    none = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if not len(solid) or not len(dash):
+        return none
+    # each dash's centroid, axis and extent along it (pixel second moments)
+    n = len(comp_class)
+    count = np.maximum(np.bincount(k[dash], minlength=n), 1)
+    mc = np.bincount(k[dash], c[dash], n) / count
+    mr = np.bincount(k[dash], r[dash], n) / count
+    dc, dr = c[dash] - mc[k[dash]], r[dash] - mr[k[dash]]
+    scc, srr, scr = (np.bincount(k[dash], w, n) / count for w in (dc * dc, dr * dr, dc * dr))
+    angle = 0.5 * np.arctan2(2.0 * scr, scc - srr)  # the principal axis
+    ac, ar = np.cos(angle), np.sin(angle)
+    along = dc * ac[k[dash]] + dr * ar[k[dash]]
+    hi, lo = np.full(n, -np.inf), np.full(n, np.inf)
+    np.maximum.at(hi, k[dash], along)
+    np.minimum.at(lo, k[dash], along)
+    ids = np.unique(k[dash])
+    spread = np.sqrt(np.maximum(scc + srr, 0.0) ** 2 - 4.0 * (scc * srr - scr**2)) / 2.0  # (l1 - l2) / 2
+    l1, l2 = (scc + srr) / 2.0 + spread, (scc + srr) / 2.0 - spread
+    ids = ids[l1[ids] >= 9.0 * np.maximum(l2[ids], 1e-9)]  # a dash is a bar, three times longer than wide at least
+    if not len(ids):
+        return none
+    tree = cKDTree(np.column_stack([c[solid], r[solid]]))
+    reach = np.maximum(hi[ids], -lo[ids]) + period_px
+    near = tree.query_ball_point(np.column_stack([mc[ids], mr[ids]]), reach)
+    owner = np.repeat(ids, [len(x) for x in near])
+    hits = solid[np.concatenate([np.asarray(x, np.int64) for x in near])] if len(owner) else np.zeros(0, np.int64)
+    qc, qr = c[hits] - mc[owner], r[hits] - mr[owner]
+    t = qc * ac[owner] + qr * ar[owner]
+    across = np.abs(qr * ac[owner] - qc * ar[owner])
+    beyond = ((t > hi[owner]) & (t <= hi[owner] + period_px)) | ((t < lo[owner]) & (t >= lo[owner] - period_px))
+    meet = across <= 2.0 * width_px
+    touch = np.flatnonzero(beyond & meet)
+    if not len(touch):
+        return none
+    # the line's paint within one period of each meeting point, of the line that meets it
+    contact = hits[touch]
+    grown = tree.query_ball_point(np.column_stack([c[contact], r[contact]]), period_px)
+    which = np.repeat(np.arange(len(contact)), [len(x) for x in grown])
+    got = solid[np.concatenate([np.asarray(x, np.int64) for x in grown])]
+    same = k[got] == k[contact[which]]
+    which, got = which[same], got[same]
+    # in line: the line there runs along the dash (a bend turns a lane line by less than 45 degrees over one
+    # dash period; a line the dash's axis merely points at, across it, is another marking), and the dash lies
+    # on the line's continuation
+    m = len(contact)
+    cnt = np.maximum(np.bincount(which, minlength=m), 1)
+    gc, gr = np.bincount(which, c[got], m) / cnt, np.bincount(which, r[got], m) / cnt
+    ec, er = c[got] - gc[which], r[got] - gr[which]
+    lcc, lrr, lcr = (np.bincount(which, w, m) / cnt for w in (ec * ec, er * er, ec * er))
+    line_angle = 0.5 * np.arctan2(2.0 * lcr, lcc - lrr)
+    parallel = np.abs(np.cos(line_angle - angle[owner[touch]])) >= np.cos(np.pi / 4)
+    # and the dash on the line's own continuation (on a bend, a dash's axis meets the outer line far to the side)
+    lc, lr = np.cos(line_angle), np.sin(line_angle)
+    dc2, dr2 = mc[owner[touch]] - c[contact], mr[owner[touch]] - r[contact]
+    parallel &= np.abs(dr2 * lc - dc2 * lr) <= 2.0 * width_px
+    # a line in line with dashes at both of its ends (contacts farther apart than two periods) is a merged run
+    lines, ends = k[contact[parallel]], np.column_stack([c[contact[parallel]], r[contact[parallel]]])
+    merged = [line for line in np.unique(lines) if np.ptp(ends[lines == line], axis=0).max(initial=0.0) > 2.0 * period_px]
+    take = np.r_[np.flatnonzero(np.isin(k, owner[touch][parallel])), got[parallel[which]], solid[np.isin(k[solid], merged)]]
+    take = np.unique(take)
+    return r[take], c[take]
+
+
 def blocks(shape: tuple[int, ...], side: int, halo: int) -> Iterator[tuple[slice, slice, slice, slice]]:
     """(window rows, window cols, core rows, core cols within the window) of side x side blocks grown by `halo`."""
     h, w = shape[:2]
@@ -260,7 +343,7 @@ def _ridges(classes: np.ndarray, sigma_px: float) -> dict[LineClass, tuple[np.nd
             continue
         tensor = _structure_tensor((win >= 0).astype(np.uint8) * 255, sigma_px)
         for c in LineClass:
-            sel = win == c if c != LineClass.UNKNOWN else win >= 0
+            sel = (win == c) | (win == LineClass.UNKNOWN) if c != LineClass.UNKNOWN else win >= 0
             rows, cols = np.nonzero(centre_ridge(sel)[cr, cc])
             rows, cols = rows + cr.start, cols + cc.start
             normal = _normal(*(t[rows, cols] for t in tensor))  # only where a ridge is: the angle is costly
@@ -422,12 +505,12 @@ class LaneMap:
         whole = ~comps.hidden & ~comps.edge
         split = _split_short_long(length_px[line_like & whole], length_px[line_like & ~whole])
         dashed = line_like & (length_px < split) if split is not None else np.zeros_like(line_like)
+        for colour in (is_yellow, ~is_yellow):  # dashes are a pattern of their colour: a few short white pieces
+            if (dashed & colour & whole).sum() < DASH_PATTERN:  # beside Duckietown's yellow dashes are no white dashes
+                dashed &= ~colour
         comp_class = np.full(len(area), -1, np.int8)
         comp_class[line_like] = LineClass.SOLID
         comp_class[dashed] = LineClass.DASHED
-        classes = np.full(marking_mask.shape, -1, np.int8)
-        for r0, r1, offset, lab in comps.strips:
-            classes[r0:r1][marking_mask[r0:r1] > 0] = comp_class[offset + lab]
         dash_len = period = None
         if dashed.any():
             full = dashed & whole
@@ -436,6 +519,15 @@ class LaneMap:
             if len(ids) > 1:  # median distance from each dash's centroid to the nearest other one
                 c = np.column_stack([comps.sum_col[ids], comps.sum_row[ids]]) / area[ids, None]
                 period = float(np.median(cKDTree(c).query(c, k=2)[0][:, 1])) * res
+        classes = np.full(marking_mask.shape, -1, np.int8)
+        for r0, r1, offset, lab in comps.strips:
+            classes[r0:r1][marking_mask[r0:r1] > 0] = comp_class[offset + lab]
+        if period is not None:
+            typical = float(np.median(area[dashed & whole])) if (dashed & whole).any() else 0.0
+            whole_dash = (comp_class == LineClass.DASHED) & (area >= 0.5 * typical)  # not a fragment: its axis is its line's
+            judged = np.where(whole_dash | (comp_class == LineClass.SOLID), comp_class, -1)
+            rows, cols = _ambiguous_ends(marking_mask, comps, judged, period / res, w_mark)
+            classes[rows, cols] = LineClass.UNKNOWN
         n_marked = sum(len(s[3]) for s in comps.strips)
         n_kept = int(area[line_like].sum())
         stats = MapStats(

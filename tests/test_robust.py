@@ -82,6 +82,49 @@ def test_map_classes_and_paint_measured_from_the_map() -> None:
     assert set(np.unique(lanemap.classes[lanemap.classes >= 0])) == {LineClass.SOLID, LineClass.DASHED}
 
 
+def test_dashes_merged_by_a_streak_are_either_class_not_a_solid_line() -> None:
+    """A light streak joining two dashes makes one long blob, which its length calls solid; between the
+    dashes of its run, in line with them, it is paint of either class (a dashed onboard point matches it), while
+    the solid lines a lane width beside the dashes keep their class and the dashes away from it theirs."""
+    lanemap, _ = straight_road()
+    mask = lanemap.mask.copy()
+    centre = H // 2
+    # the dashes at x = 2.0-2.15 m and 2.3-2.45 m, joined across their gap by a 2 px streak
+    mask[centre - 1 : centre + 1, round(2.15 / RES) : round(2.3 / RES)] = 255
+    merged = LaneMap.build(mask, lanemap.info)
+    run = merged.classes[centre - 2 : centre + 3, round(2.0 / RES) : round(2.45 / RES)]
+    assert set(np.unique(lanemap.classes[centre - 2 : centre + 3, round(2.0 / RES) : round(2.45 / RES)])) >= {LineClass.DASHED}
+    assert set(np.unique(run[run >= 0])) == {LineClass.UNKNOWN}
+    far = merged.classes[centre - 2 : centre + 3, round(5.0 / RES) : round(6.5 / RES)]
+    assert set(np.unique(far[far >= 0])) == {LineClass.DASHED}
+    lines = np.r_[merged.classes[centre - round(LANE / RES) - 2 : centre - round(LANE / RES) + 3].ravel()]
+    assert set(np.unique(lines[lines >= 0])) == {LineClass.SOLID}
+    on_run = np.array([[2.37, 0.0], [2.07, 0.0]])
+    for cls in (LineClass.DASHED, LineClass.SOLID):  # either class finds the run's paint
+        q, _, inside = merged.nearest(on_run, cls)
+        assert inside.all() and np.hypot(*(q - on_run).T).max() < 0.01
+    q, _, inside = lanemap.nearest(on_run, LineClass.SOLID)  # unmerged: no solid paint there
+    assert not (inside & (np.hypot(*(q - on_run).T) < 0.05)).any()
+
+
+def test_white_pieces_beside_yellow_dashes_are_solid() -> None:
+    """Dashes are a pattern of their colour: Duckietown's white lines, cut into a few short pieces by the map's
+    glare, are not dashes because its yellow centre line is dashed."""
+    mask = np.zeros((H, W), np.uint8)
+    yellow = np.zeros((H, W), np.uint8)
+    info = MapInfo(Path("tiles.png"), RES, (0.0, -1.0), H, W)
+    centre, side = H // 2, H // 2 - round(LANE / RES)
+    for c in range(20, W - 60, 60):  # yellow dashes 30 px long, 5 px wide
+        mask[centre - 2 : centre + 3, c : c + 30] = yellow[centre - 2 : centre + 3, c : c + 30] = 255
+    for c0, c1 in ((20, 400), (450, 480), (520, 1000), (1050, 1090), (1150, 1580)):  # a white line in pieces
+        mask[side - 4 : side + 5, c0:c1] = 255
+    lm = LaneMap.build(mask, info, yellow=yellow)
+    white = lm.classes[side - 4 : side + 5]
+    assert set(np.unique(white[white >= 0])) == {LineClass.SOLID}
+    dashes = lm.classes[centre - 2 : centre + 3]
+    assert set(np.unique(dashes[dashes >= 0])) == {LineClass.DASHED}
+
+
 def test_dash_split_sits_above_the_dash_pattern_not_at_the_widest_gap() -> None:
     """Solid lines come in any lengths: the widest length gap lies between two of them, yet only the
     repeated dash length is dashed."""
