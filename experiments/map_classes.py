@@ -52,6 +52,11 @@ def classes_row(world: Sequence[str]) -> dict[str, float]:
     }
 
 
+def preset_seed(world: Sequence[str]) -> int:
+    """The world seed a scale preset sets (`seed=k` among its overrides), 0 where it sets none."""
+    return next((int(o.split("=", 1)[1]) for o in world if o.startswith("seed=")), 0)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     p = parser(__doc__, "outputs/experiments/map_classes")
     p.add_argument("--seeds", type=int, default=4, help="worlds per track (seed=0..N-1; default 4)")
@@ -60,7 +65,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     frames = ("dataset.world.n_frames=12",) if args.smoke else ()
     tracks = ("oval",) if args.smoke else TRACKS + UNSEEN
     worlds = [(t, s, (f"dataset.world.track={t}",)) for t in tracks for s in seeds]
-    presets = [(name, 0, (*world, f"dataset.world.fps={FPS:g}")) for name, (world, _, _) in PRESETS.items()]
+    presets = [(name, preset_seed(world), (*world, f"dataset.world.fps={FPS:g}")) for name, (world, _, _) in PRESETS.items()]
     worlds += [] if args.smoke else presets  # the recordings experiments/scales.py drives
     rows = []
     for name, seed, overrides in worlds:
