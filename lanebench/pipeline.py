@@ -20,6 +20,7 @@ from lanebench.features.aerial import (
     AerialFeatures,
     AerialSettings,
     WindowReader,
+    blinding_floor,
     estimate_marking_width,
     extract_aerial,
     extract_aerial_windows,
@@ -100,7 +101,7 @@ class Pipeline:
         info = self.recording.map_info
         given = self.cfg.extractor.get("marking_width")
         hint = None if is_auto(given) else float(given)
-        aerial_settings = to_dataclass(AerialSettings, self.cfg.extractor.aerial, "extractor.aerial")
+        aerial_settings = aerial_extraction(self.cfg, marking_colours(self.cfg))
         key = map_key(info, aerial_settings, "lanemap", clean, band, hint, self.aerial.yellow is not None)
         unknown = self.aerial.unseen  # a marking under glare or crossing a light streak is not seen
 
@@ -233,6 +234,15 @@ def marking_colours(cfg: DictConfig) -> tuple[str, ...]:
     return tuple(str(c) for c in classes)
 
 
+def aerial_extraction(cfg: DictConfig, colours: tuple[str, ...]) -> AerialSettings:
+    """extractor.aerial's settings for these colours; with `localizer.glare_from_contrast` (the robust tracker's
+    and the particle filter's) a floor too bright for any paint to pass the contrast test is glare too."""
+    settings = replace(to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"), colours=colours)
+    blinding = cfg.localizer.get("glare_from_contrast", False)
+    require(isinstance(blinding, bool), "localizer.glare_from_contrast", f"must be true or false, got {blinding!r}")
+    return replace(settings, glare_level=min(settings.glare_level, blinding_floor(settings))) if blinding else settings
+
+
 def map_windows(rec: Recording) -> WindowReader:
     """The map read window by window: a GeoTIFF from its tiles (a large orthomosaic never sits in memory whole),
     any other image decoded on the first read, once for every user of this reader, and sliced."""
@@ -259,7 +269,7 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
 
     def marking_estimate(lane_width: float) -> float:
         first, _ = resolve(cfg, RoadScale(lane_width, None, rec.map_info.resolution, rec.camera.mount.z, "", ""))
-        settings = replace(to_dataclass(AerialSettings, first.extractor.aerial, "extractor.aerial"), colours=colours)
+        settings = aerial_extraction(first, colours)
         key = map_key(rec.map_info, settings, lane_width, "marking width")
         estimate = lambda: estimate_marking_width(windows, rec.map_info, lane_width, settings)  # noqa: E731
         return cached(cache_directory(cfg.dataset.get("cache_dir")), key, estimate)
@@ -286,7 +296,7 @@ def build_pipeline(cfg: DictConfig, *, progress: bool = False) -> Pipeline:
     require(isinstance(factor, int | float) and factor > 0, "extractor.onboard.scale", f"must be > 0 or 'auto', got {factor!r}")
     extractor.settings = replace(onboard, scale=float(factor))
 
-    aerial_settings = replace(to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"), colours=colours)
+    aerial_settings = aerial_extraction(cfg, colours)
 
     def extract() -> AerialFeatures:
         aerial = extract_aerial_windows(windows, rec.map_info, aerial_settings)

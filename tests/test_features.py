@@ -3,6 +3,7 @@ BEV of a synthetic frame lying on the aerial map at the true pose."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -10,11 +11,11 @@ import numpy as np
 import pytest
 
 from lanebench.camera import BevSpec, BirdsEyeView, Camera
-from lanebench.features.aerial import AerialSettings, extract_aerial
+from lanebench.features.aerial import AerialSettings, blinding_floor, extract_aerial
 from lanebench.features.onboard import OnboardExtractor, lane_spacing
 from lanebench.features.segment import WhiteSegmentation, marking_masks, voxel_downsample
 from lanebench.geometry import transform_points
-from lanebench.recording import load_recording
+from lanebench.recording import MapInfo, load_recording
 from lanebench.registration.nearest import KdTree
 from lanebench.world.camera_render import render_marking_mask
 from lanebench.world.generate import SyntheticConfig
@@ -141,3 +142,26 @@ def test_local_background_ignores_the_unseen_ground_at_the_apex_of_the_view() ->
     assert (white[apex] > 0).mean() < 0.01  # the floor is floor, up to the apex
     assert (white[away] > 0).mean() < 0.002
     assert (white[line & view] > 0).mean() > 0.95
+
+
+def test_a_glow_too_bright_for_paint_to_pass_is_unknown_not_empty() -> None:
+    """Under a glow whose floor is above 255 / (1 + contrast) even paint at full scale fails the contrast test:
+    the map cannot show a marking there, and says so (unknown) with that floor as its glare level (the robust
+    tracker's and the pf's `glare_from_contrast`), though the glow is below the saturated 240. With 240 alone
+    the line just ends there, and the onboard points beyond the end pulled the fit (Duckietown)."""
+    res, h, w = 0.005, 400, 400
+    rows, cols = np.mgrid[0:h, 0:w]
+    glow = 175.0 * np.exp(-((rows - 200.0) ** 2 + (cols - 200.0) ** 2) / (2 * 80.0**2))
+    floor = 58.0 + glow  # peaks at 233, under the 240 of saturated glare
+    line = np.abs(cols - 200) < 5
+    value = np.clip(np.where(line, 235.0 + glow, floor), 0, 255)
+    bgr = np.repeat(value.astype(np.uint8)[..., None], 3, axis=2)
+    info = MapInfo(Path("glow.png"), res, (0.0, 0.0), h, w)
+    saturated = AerialSettings(segmentation=WhiteSegmentation(max_line_width=0.09))
+    blinding = replace(saturated, glare_level=blinding_floor(saturated))
+    feats, before = (extract_aerial(bgr, info, s) for s in (blinding, saturated))
+    missed = line & (feats.mask == 0)
+    assert missed.any()  # the glow hides part of the line
+    assert feats.unknown.mask[missed].all()  # and wherever it does, the map says it cannot tell
+    assert not before.unknown.mask[line & (before.mask == 0)].all()  # the saturated level alone left a silent gap
+    assert (feats.mask[line & (np.abs(rows - 200) > 170)] > 0).mean() > 0.95  # away from the glow the line is paint

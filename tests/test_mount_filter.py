@@ -53,3 +53,22 @@ def test_frames_that_pin_nothing_leave_the_first_guess() -> None:
         mean, var = f.prior(1.0 / FPS)
         f.update(mean, var, None, None)
     assert np.allclose(f.spread, np.radians(2.0)) and np.allclose(f.walk, np.radians(10.0))
+
+
+def test_a_minute_of_frames_that_pin_only_the_roll_keeps_the_measured_pitch_spread() -> None:
+    """Frames that do not pin an axis say nothing of its wobble: the pitch's readings are kept over its own
+    last 10 s of readings, not aged out by frames that read the roll alone (Duckietown's single oblique line,
+    where the prior fell back to 2 degrees and the pitch ran 5 degrees off)."""
+    rng = np.random.default_rng(2)
+    f = drive(0.2 * rng.standard_normal((100, 2)), rng)  # 10 s of a still camera, both axes read
+    measured = np.degrees(f.spread[0])
+    roll_only = ObservableMount(np.zeros((1, 2, 2)), np.array([[0.0], [1.0]]))
+    for _ in range(int(60 * FPS)):
+        mean, var = f.prior(1.0 / FPS)
+        cov = np.zeros((5, 5))
+        cov[3:, 3:] = np.diag([var[0], 1.0 / (1.0 / var[1] + 1.0 / NOISE**2)])
+        f.update(
+            mean, var, FieldFit(np.r_[0.0, 0.0, 0.0, mean], np.zeros((5, 5)), cov, 0.0, 1.0, 0.01, 100, 5), roll_only, roll_only
+        )
+    assert measured < 0.5
+    assert np.degrees(f.spread[0]) < 1.2 * measured  # not the 2 degree first guess

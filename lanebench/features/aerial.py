@@ -81,6 +81,16 @@ class AerialFeatures:
     yellow: np.ndarray | None = None  # 0/255 the yellow part of `mask` (None: white markings only were extracted)
 
 
+def blinding_floor(cfg: AerialSettings) -> float:
+    """The local background from which the map can show no marking: even paint at full scale (255) is not the
+    contrast test's (1 + contrast_threshold) times brighter there. Below the saturated glare level such a
+    floor still hides paint without saying so: Duckietown's glow at 200-212 hid 0.1 m of its white line, and
+    the onboard points there, matching nothing, pulled the line's end (pitch and heading 3 degrees off
+    together). The robust tracker and the particle filter take it as their glare level
+    (`localizer.glare_from_contrast`)."""
+    return 255.0 / (1.0 + cfg.segmentation.contrast_threshold)
+
+
 def glare_mask(background: np.ndarray, resolution: float, cfg: AerialSettings) -> np.ndarray:
     """Saturated reflections (uint8 mask): there the map holds no information at all."""
     bright = (background >= cfg.glare_level).astype(np.uint8) * 255

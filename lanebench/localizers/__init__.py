@@ -14,7 +14,16 @@ from lanebench.localizers.robust import RobustLocalizer, RobustSettings
 
 LOCALIZERS = ("paper", "robust", "pf")
 # read by the run, not by a method
-SHARED_KEYS = ("name", "init", "initial_pose", "init_perturbation", "polyfit", "clean_map", "floor_smoothing_px")
+SHARED_KEYS = (
+    "name",
+    "init",
+    "initial_pose",
+    "init_perturbation",
+    "polyfit",
+    "clean_map",
+    "floor_smoothing_px",
+    "glare_from_contrast",
+)
 
 __all__ = [
     "LOCALIZERS",

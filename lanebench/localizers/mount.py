@@ -45,11 +45,11 @@ class MountFilter:
 
     How far the mount strays from the calibration (`spread`) and how fast it moves (`walk`) are measured,
     not assumed: the configured `sigma` and `rate` are first guesses worth `prior_s` seconds of frames,
-    and every frame that pins the mount by itself adds its own reading of the offset. Over the last
-    `horizon_s` seconds, the readings' robust second moment is the spread and that of their frame-to-frame
-    change the rate. A camera that does not wobble ends with a tight prior, so that a frame which cannot
-    tell the mount from the pose (a bend) cannot trade one for the other; one that wobbles keeps a prior as
-    wide and as quick as its wobble."""
+    and every frame that pins the mount by itself adds its own reading of the offset. Over each axis's last
+    `horizon_s` seconds of readings, their robust second moment is the spread and that of their
+    frame-to-frame change the rate. A camera that does not wobble ends with a tight prior, so that a frame
+    which cannot tell the mount from the pose (a bend) cannot trade one for the other; one that wobbles
+    keeps a prior as wide and as quick as its wobble."""
 
     sigma: float  # first guess of the calibration spread (radians)
     rate: float  # first guess of how fast the mount changes (radians per second)
@@ -131,8 +131,19 @@ class MountFilter:
         r = 1.0 / np.where(ok, info, 1.0)
         z = r * (fit.mount / np.maximum(post_var, 1e-300) - prior_mean / prior_var)
         self._readings.append((self._time, np.where(ok, z, np.nan)))
-        while self._readings and self._readings[0][0] < self._time - self.horizon_s:
-            self._readings.popleft()
+        self._forget()
+
+    def _forget(self) -> None:
+        """Drop each axis's readings older than `horizon_s` before that axis's newest one, and rows left empty.
+        Per axis and from its own newest reading, because frames that do not pin an axis say nothing of its
+        wobble: timed from now, a minute of frames pinning only the roll (Duckietown's single oblique line)
+        had aged the pitch's readings out, the pitch prior fell back to its 2 degree / 10 degree-per-second
+        first guess, and the pitch ran to 5 degrees with the heading 4 degrees off."""
+        t = np.array([t for t, _ in self._readings])
+        z = np.array([z for _, z in self._readings])
+        newest = np.array([t[np.isfinite(c)].max() if np.isfinite(c).any() else -np.inf for c in z.T])
+        z = np.where(t[:, None] < newest - self.horizon_s, np.nan, z)
+        self._readings = deque((tk, zk) for tk, zk in zip(t, z, strict=True) if np.isfinite(zk).any())
 
 
 @dataclass
