@@ -288,6 +288,8 @@ def validate(cfg: DictConfig) -> None:
     to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial").validate()
     method = {"robust": RobustSettings, "pf": PFSettings}.get(str(cfg.localizer.get("name")), LocalizerSettings)
     to_dataclass(method, cfg.localizer, "localizer", ignore=SHARED_KEYS).validate()
+    blinding = cfg.localizer.get("glare_from_contrast", False)
+    require(isinstance(blinding, bool), "localizer.glare_from_contrast", f"must be true or false, got {blinding!r}")
     to_dataclass(InitSettings, {k: cfg.localizer.get(k) for k in init_keys if cfg.localizer.get(k) is not None}, "localizer")
     to_dataclass(BackendKnobs, cfg.backend, "backend")
     to_dataclass(LoggingSettings, cfg.logging, "logging")

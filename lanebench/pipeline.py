@@ -238,9 +238,9 @@ def aerial_extraction(cfg: DictConfig, colours: tuple[str, ...]) -> AerialSettin
     """extractor.aerial's settings for these colours; with `localizer.glare_from_contrast` (the robust tracker's
     and the particle filter's) a floor too bright for any paint to pass the contrast test is glare too."""
     settings = replace(to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"), colours=colours)
-    blinding = cfg.localizer.get("glare_from_contrast", False)
-    require(isinstance(blinding, bool), "localizer.glare_from_contrast", f"must be true or false, got {blinding!r}")
-    return replace(settings, glare_level=min(settings.glare_level, blinding_floor(settings))) if blinding else settings
+    if cfg.localizer.get("glare_from_contrast", False):  # a bool: config.validate checked it
+        return replace(settings, glare_level=min(settings.glare_level, blinding_floor(settings)))
+    return settings
 
 
 def map_windows(rec: Recording) -> WindowReader:

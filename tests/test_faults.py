@@ -89,6 +89,7 @@ def test_non_finite_recording_numbers_are_refused(rec: Path, file: str, old: str
         ("backend.cell=nan", "backend.cell", "finite"),
         ("logging.jpeg_quality=500", "logging.jpeg_quality", "within"),
         ("extractor.onboard.scale=fast", "extractor.onboard.scale", "auto"),
+        ("+localizer.glare_from_contrast=maybe", "localizer.glare_from_contrast", "true or false"),
     ],
 )
 def test_every_config_value_is_type_checked_once(override: str, key: str, says: str) -> None:
