@@ -5,7 +5,7 @@ name: pf
 clean_map: true               # the map keeps only line-shaped blobs (as the robust tracker's)
 polyfit: false                # keep every line-shaped marking blob (as the robust tracker's)
 floor_smoothing_px: 1         # onboard floor level from the raw brightness (the robust tracker's 3 made the global start pick the kidney bend's 180 deg twin: see README)
-glare_from_contrast: true     # aerial: as the robust tracker's (a floor too bright for paint to pass the contrast test is unknown)
+glare_from_contrast: false    # aerial: as the robust tracker's (off: see the README)
 motion: auto                  # auto (odometry if the recording has it, else constant_velocity) | odometry | constant_velocity
 odometry_noise:               # std per step (AMCL-style), drawn per particle
   trans_per_m: 0.05
