@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -45,10 +46,24 @@ def register_resolvers() -> None:
         OmegaConf.register_new_resolver("lanebench_dirname", safe_dirname)
 
 
+@functools.cache
+def code_version() -> str:
+    """Digest of lanebench's own source files. A run's results follow the code as much as the config: without
+    it an experiment rerun after a change reused the finished runs of the code before (two of session 10's
+    tables held such runs: the rectangle at 30 fps without odometry 96.7 % where that code gives 94.8 %)."""
+    digest = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def config_fingerprint(cfg: DictConfig) -> str:
-    """Digest of everything that determines a run's results (display-only settings excluded)."""
+    """Digest of everything that determines a run's results (display-only settings excluded): the config, a
+    folder recording's files and lanebench's code (`code_version`)."""
     data = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(data, dict)
+    data["code"] = code_version()
     data.pop("resume", None)
     data.get("logging", {}).pop("progress", None)
     dataset = data.get("dataset", {})

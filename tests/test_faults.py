@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from lanebench import config
 from lanebench.config import compose, config_fingerprint, safe_dirname, validate
 from lanebench.errors import ConfigError, RecordingError
 from lanebench.recording import load_recording
@@ -201,6 +202,25 @@ def test_fingerprint_follows_the_recording_data(rec: Path) -> None:
     time.sleep(0.01)
     frame.write_bytes(frame.read_bytes())  # replaced by a file with the same bytes: new mtime
     assert config_fingerprint(cfg) != edited
+
+
+def test_fingerprint_follows_the_code(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A finished run of other code is not reused: its fingerprint differs."""
+    cfg = compose([])
+    before = config_fingerprint(cfg)
+    package = tmp_path / "lanebench"
+    shutil.copytree(Path(config.__file__).parent, package)
+    copy = package / "config.py"
+    monkeypatch.setattr(config, "__file__", str(copy))
+    config.code_version.cache_clear()
+    try:
+        assert config_fingerprint(cfg) == before  # the same source, wherever it sits
+        copy.write_text(copy.read_text() + "\n# an edit\n")
+        config.code_version.cache_clear()
+        assert config_fingerprint(cfg) != before
+    finally:
+        monkeypatch.undo()
+        config.code_version.cache_clear()
 
 
 # ---------------------------------------------------------------- 4. one job, one folder
