@@ -6,7 +6,7 @@ name: robust
 clean_map: true               # the map keeps only line-shaped blobs (width near the marking width, elongated)
 polyfit: false                # keep every line-shaped marking blob: the paper's polynomial band (extractor.onboard.polyfit) drops dashes on tight bends
 floor_smoothing_px: 3         # onboard: the floor level is opened from the brightness box-averaged over 3x3 px, not from raw noise (the paper: 1)
-glare_from_contrast: false    # aerial: true takes a floor too bright for any paint to pass the contrast test, 255 / (1 + contrast_threshold), as glare (unknown): measured in the README, off (it lost more laps than it saved)
+glare_from_contrast: false    # aerial: true takes a floor too bright for any paint to pass the contrast test, 255 / (1 + contrast_threshold), as glare (unknown): off: a wash over the tables, see the README's Any road scale
 motion: auto                  # auto (odometry if the recording has it, else constant_velocity) | odometry | constant_velocity | none
 odometry_noise:               # std per step (AMCL-style): grows with distance and turn driven
   trans_per_m: 0.05           # metres per metre driven
