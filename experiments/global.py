@@ -27,7 +27,7 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import command, parser, runs_dir, save_figure, spread_frames
 
-from lanebench.config import compose
+from lanebench.config import compose, config_fingerprint
 from lanebench.geometry import relative, wrap_angle
 from lanebench.localizers import FrameInput
 from lanebench.localizers.hypotheses import HypothesisSet
@@ -48,13 +48,17 @@ def errors(pose: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     return float(np.hypot(*(pose[:2] - truth[:2]))), float(abs(np.degrees(wrap_angle(pose[2] - truth[2]))))
 
 
-def cached_drive(path: Path, *args: object) -> list[dict]:
-    """`drive`, its rows kept in `path` (CSV) so that an interrupted experiment resumes."""
-    if path.is_file():
+def cached_drive(path: Path, pipe: Pipeline, *args: object) -> list[dict]:
+    """`drive`, its rows kept in `path` (CSV) so that an interrupted experiment resumes: reused only beside a stamp
+    of the same config and code (`config_fingerprint`; without it, a rerun after a code change reused old drives)."""
+    stamp = path.with_suffix(".fingerprint")
+    key = config_fingerprint(pipe.cfg)
+    if path.is_file() and stamp.is_file() and stamp.read_text() == key:
         return pd.read_csv(path).to_dict("records")
-    rows = drive(*args)  # type: ignore[arg-type]
+    rows = drive(pipe, *args)  # type: ignore[arg-type]
     path.parent.mkdir(parents=True, exist_ok=True)
     pd.DataFrame(rows).to_csv(path, index=False)
+    stamp.write_text(key)
     return rows
 
 
