@@ -34,8 +34,6 @@ if TYPE_CHECKING:  # features.aerial imports this module's colours
 TILE_BITS = 4
 TILE = 1 << TILE_BITS  # side of a stored nearest-table tile (pixels)
 BLOCK = 32 * TILE  # side of the blocks the ridge, normals and tables are computed in
-SATURATED = 255  # glare raster: saturated glare, the map shows nothing (masked out, unknown to onboard points)
-BLINDING = 128  # glare raster: a floor too bright for any paint to pass the contrast test (a marking may go on there)
 STRIP_ROWS = 2048  # rows per strip when labelling components (cut only on empty rows)
 
 
@@ -213,8 +211,7 @@ class _Components:
             rims = [labels[:, 0], labels[:, -1], *([labels[0]] if r0 == 0 else []), *([labels[-1]] if r1 == h else [])]
             edge = np.zeros(n, bool)
             edge[np.concatenate(rims)] = True
-            cut = _touching(glare, labels, n, mask, r0, r1, SATURATED)
-            hidden = _touching(unknown, labels, n, mask, r0, r1)
+            cut, hidden = (_touching(region, labels, n, mask, r0, r1) for region in (glare, unknown))
             for acc, v in zip(
                 parts, (area, perim, cut, edge, hidden | cut, np.bincount(lab, cc, n), np.bincount(lab, rr + r0, n)), strict=True
             ):
@@ -225,16 +222,14 @@ class _Components:
         return cls(area, perim, cut, edge, hidden, sc, sr, strips)
 
 
-def _touching(
-    region: np.ndarray | None, labels: np.ndarray, n: int, mask: np.ndarray, r0: int, r1: int, level: int = 1
-) -> np.ndarray:
-    """Per label (n of them) of the strip mask[r0:r1]: does its blob come within 2 px of `region` (its pixels
-    of at least `level`; a 5x5 dilation, which reaches 2 rows beyond the strip)?"""
+def _touching(region: np.ndarray | None, labels: np.ndarray, n: int, mask: np.ndarray, r0: int, r1: int) -> np.ndarray:
+    """Per label (n of them) of the strip mask[r0:r1]: does its blob come within 2 px of `region` (a 5x5
+    dilation, which reaches 2 rows beyond the strip)?"""
     out = np.zeros(n, bool)
-    g0, g1 = max(r0 - 2, 0), min(r1 + 2, mask.shape[0])
-    if region is None or not (region[g0:g1] >= level).any():
+    if region is None or not region[max(r0 - 2, 0) : r1 + 2].any():
         return out
-    win = (region[g0:g1] >= level).astype(np.uint8)
+    g0, g1 = max(r0 - 2, 0), min(r1 + 2, mask.shape[0])
+    win = region[g0:g1].astype(np.uint8)
     near = cv2.dilate(win, np.ones((5, 5), np.uint8))[r0 - g0 : r1 - g0] > 0
     out[np.unique(labels[near & (mask[r0:r1] > 0)])] = True
     return out
@@ -363,15 +358,14 @@ def _ridges(classes: np.ndarray, sigma_px: float) -> dict[LineClass, tuple[np.nd
     return out
 
 
-def _near(mask: np.ndarray | None, rows: np.ndarray, cols: np.ndarray, radius_px: int, level: int = 1) -> np.ndarray:
-    """True for each pixel (rows sorted, as the ridges are) within `radius_px` of the mask (its pixels of at least
-    `level`), block by block."""
+def _near(mask: np.ndarray | None, rows: np.ndarray, cols: np.ndarray, radius_px: int) -> np.ndarray:
+    """True for each pixel (rows sorted, as the ridges are) within `radius_px` of the mask, block by block."""
     out = np.zeros(len(rows), bool)
     if mask is None or not len(rows) or not mask.any():
         return out
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1,) * 2)
     for wr, wc, cr, cc in blocks(mask.shape, BLOCK, radius_px):
-        win = mask[wr, wc] >= level
+        win = mask[wr, wc]
         if not win.any():
             continue
         lo, hi = np.searchsorted(rows, [wr.start + cr.start, wr.start + cr.stop])
@@ -550,8 +544,7 @@ class LaneMap:
         band_px = None if band is None else band / res
         radius = max(1, round(2 * w_mark))  # within two marking widths (the paint's blur) of an unknown region
         ridges = {  # per class: ridge rows, cols, normals, and whether each is near an unknown region (once per class)
-            # or a floor too bright for paint to show (BLINDING: a line that ends there may go on unseen)
-            c: (rows, cols, normal, _near(unknown, rows, cols, radius) | _near(glare, rows, cols, radius, BLINDING))
+            c: (rows, cols, normal, _near(unknown, rows, cols, radius))
             for c, (rows, cols, normal) in _ridges(classes, max(1.0, w_mark)).items()
         }
 

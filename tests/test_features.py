@@ -15,7 +15,6 @@ from lanebench.features.aerial import AerialSettings, blinding_floor, extract_ae
 from lanebench.features.onboard import OnboardExtractor, lane_spacing
 from lanebench.features.segment import WhiteSegmentation, marking_masks, voxel_downsample
 from lanebench.geometry import transform_points
-from lanebench.lanemap import BLINDING, LaneMap, LineClass
 from lanebench.recording import MapInfo, load_recording
 from lanebench.registration.nearest import KdTree
 from lanebench.world.camera_render import render_marking_mask
@@ -145,42 +144,19 @@ def test_local_background_ignores_the_unseen_ground_at_the_apex_of_the_view() ->
     assert (white[line & view] > 0).mean() > 0.95
 
 
-def glowing_line_map() -> tuple[np.ndarray, MapInfo, np.ndarray]:
-    """(BGR, info, line mask) of a dark floor crossed by a white line, a glow at the centre (floor peaking at 233,
-    under the 240 of saturated glare) too bright for paint to pass the contrast test in its core."""
-    res, h, w = 0.005, 400, 400
-    rows, cols = np.mgrid[0:h, 0:w]
-    glow = 175.0 * np.exp(-((rows - 200.0) ** 2 + (cols - 200.0) ** 2) / (2 * 80.0**2))
-    line = np.abs(cols - 200) < 5
-    value = np.clip(np.where(line, 235.0 + glow, 58.0 + glow), 0, 255)
-    bgr = np.repeat(value.astype(np.uint8)[..., None], 3, axis=2)
-    return bgr, MapInfo(Path("glow.png"), res, (0.0, 0.0), h, w), line
-
-
-def test_a_line_that_ends_in_a_blinding_glow_goes_on_there() -> None:
-    """Where the floor is too bright for any paint to pass, the map cannot show the line, so the line's end there
-    is no end: a point on its continuation is matched to the line (point-to-line), not pulled back to the end.
-    Before, on Duckietown's world 3 such points pulled pitch and heading 3 degrees off together."""
-    bgr, info, line = glowing_line_map()
-    feats = extract_aerial(bgr, info, AerialSettings(segmentation=WhiteSegmentation(max_line_width=0.09)))
-    assert (feats.glare == BLINDING).any() and not (feats.glare == 255).any()  # blinding, not saturated
-    missed = np.flatnonzero(line[:, 200] & (feats.mask[:, 200] == 0))
-    assert len(missed) > 20  # the glow hides a stretch of the line
-    lanemap = LaneMap.build(feats.mask, info, feats.glare)
-    row = missed[len(missed) // 2]  # the middle of the hidden stretch, on the line's axis
-    gap = min(abs(missed[0] - row), abs(missed[-1] - row)) * info.resolution
-    q, _, inside = lanemap.nearest(info.pixel_to_world(np.array([200]), np.array([row])), LineClass.UNKNOWN)
-    assert inside[0] and gap > 0.05
-    assert np.linalg.norm(q[0] - info.pixel_to_world(np.array([200]), np.array([row]))[0]) < 0.01  # on the line
-
-
 def test_a_glow_too_bright_for_paint_to_pass_is_unknown_not_empty() -> None:
     """Under a glow whose floor is above 255 / (1 + contrast) even paint at full scale fails the contrast test:
     the map cannot show a marking there, and says so (unknown) with that floor as its glare level (the robust
     tracker's and the pf's `glare_from_contrast`), though the glow is below the saturated 240. With 240 alone
     the line just ends there, and the onboard points beyond the end pulled the fit (Duckietown)."""
-    bgr, info, line = glowing_line_map()
-    rows = np.mgrid[0 : info.height, 0 : info.width][0]
+    res, h, w = 0.005, 400, 400
+    rows, cols = np.mgrid[0:h, 0:w]
+    glow = 175.0 * np.exp(-((rows - 200.0) ** 2 + (cols - 200.0) ** 2) / (2 * 80.0**2))
+    floor = 58.0 + glow  # peaks at 233, under the 240 of saturated glare
+    line = np.abs(cols - 200) < 5
+    value = np.clip(np.where(line, 235.0 + glow, floor), 0, 255)
+    bgr = np.repeat(value.astype(np.uint8)[..., None], 3, axis=2)
+    info = MapInfo(Path("glow.png"), res, (0.0, 0.0), h, w)
     saturated = AerialSettings(segmentation=WhiteSegmentation(max_line_width=0.09))
     blinding = replace(saturated, glare_level=blinding_floor(saturated))
     feats, before = (extract_aerial(bgr, info, s) for s in (blinding, saturated))

@@ -25,7 +25,7 @@ from lanebench.features.segment import (
     voxel_downsample,
     wide_strokes,
 )
-from lanebench.lanemap import BLINDING, Colour, blocks, check_colours
+from lanebench.lanemap import Colour, blocks, check_colours
 from lanebench.recording import MapInfo
 
 
@@ -74,7 +74,7 @@ class AerialFeatures:
     light streak is lost there too)."""
 
     mask: np.ndarray
-    glare: np.ndarray  # uint8: SATURATED glare (masked out, unknown), BLINDING floor (no paint can pass there)
+    glare: np.ndarray
     points: np.ndarray
     unknown: UnknownRegions
     unseen: np.ndarray  # bool, map raster: unknown or wider than a line
@@ -86,9 +86,8 @@ def blinding_floor(cfg: AerialSettings) -> float:
     contrast test's (1 + contrast_threshold) times brighter there. Below the saturated glare level such a
     floor still hides paint without saying so: Duckietown's glow at 200-212 hid 0.1 m of its white line, and
     the onboard points there, matching nothing, pulled the line's end (pitch and heading 3 degrees off
-    together). The map marks such floor BLINDING in its glare raster, where a marking's end is no end (LaneMap's
-    open ends); `localizer.glare_from_contrast` takes it as the glare level instead (unknown, onboard points
-    skipped: off by default, see the README)."""
+    together). The robust tracker and the particle filter take it as their glare level
+    (`localizer.glare_from_contrast`)."""
     return 255.0 / (1.0 + cfg.segmentation.contrast_threshold)
 
 
@@ -137,7 +136,6 @@ def _extract_window(
     mask = remove_small_clusters(mask, int(cfg.segmentation.min_cluster_area / res**2))
     m = round(cfg.unknown_margin / res)
     unknown = cv2.dilate(glare, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))) if m > 0 else glare
-    glare[(glare == 0) & (background >= blinding_floor(cfg))] = BLINDING
     yellow = np.zeros_like(mask) if yellow is None else cv2.bitwise_and(yellow, mask)
     return mask, glare, unknown, wide.astype(np.uint8) * 255, yellow
 
