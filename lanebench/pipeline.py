@@ -235,8 +235,9 @@ def marking_colours(cfg: DictConfig) -> tuple[str, ...]:
 
 
 def aerial_extraction(cfg: DictConfig, colours: tuple[str, ...]) -> AerialSettings:
-    """extractor.aerial's settings for these colours; with `localizer.glare_from_contrast` (the robust tracker's
-    and the particle filter's) a floor too bright for any paint to pass the contrast test is glare too."""
+    """extractor.aerial's settings for these colours; with `localizer.glare_from_contrast` (an option of the robust
+    tracker and the particle filter, off by default) a floor too bright for any paint to pass the contrast test is
+    glare too."""
     settings = replace(to_dataclass(AerialSettings, cfg.extractor.aerial, "extractor.aerial"), colours=colours)
     if cfg.localizer.get("glare_from_contrast", False):  # a bool: config.validate checked it
         return replace(settings, glare_level=min(settings.glare_level, blinding_floor(settings)))

@@ -146,8 +146,8 @@ def test_local_background_ignores_the_unseen_ground_at_the_apex_of_the_view() ->
 
 def test_a_glow_too_bright_for_paint_to_pass_is_unknown_not_empty() -> None:
     """Under a glow whose floor is above 255 / (1 + contrast) even paint at full scale fails the contrast test:
-    the map cannot show a marking there, and says so (unknown) with that floor as its glare level (the robust
-    tracker's and the pf's `glare_from_contrast`), though the glow is below the saturated 240. With 240 alone
+    the map cannot show a marking there, and says so (unknown) with that floor as its glare level (the option
+    `localizer.glare_from_contrast`), though the glow is below the saturated 240. With 240 alone
     the line just ends there, and the onboard points beyond the end pulled the fit (Duckietown)."""
     res, h, w = 0.005, 400, 400
     rows, cols = np.mgrid[0:h, 0:w]

@@ -86,8 +86,8 @@ def blinding_floor(cfg: AerialSettings) -> float:
     contrast test's (1 + contrast_threshold) times brighter there. Below the saturated glare level such a
     floor still hides paint without saying so: Duckietown's glow at 200-212 hid 0.1 m of its white line, and
     the onboard points there, matching nothing, pulled the line's end (pitch and heading 3 degrees off
-    together). The robust tracker and the particle filter take it as their glare level
-    (`localizer.glare_from_contrast`)."""
+    together). `localizer.glare_from_contrast` (an option of the robust tracker and the particle filter, off by
+    default: see the README's Any road scale) takes it as the glare level."""
     return 255.0 / (1.0 + cfg.segmentation.contrast_threshold)
 
 
