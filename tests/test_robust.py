@@ -12,10 +12,11 @@ import pandas as pd
 import pytest
 
 from lanebench.app import run
-from lanebench.camera import Camera, Intrinsics, Mount
+from lanebench.camera import BevSpec, Camera, Intrinsics, Mount
 from lanebench.config import compose
 from lanebench.errors import ConfigError
 from lanebench.features.aerial import AerialSettings, extract_aerial
+from lanebench.features.bev_motion import BevMotion
 from lanebench.features.mount import MountModel
 from lanebench.geometry import compose as compose_pose
 from lanebench.geometry import relative, transform_points
@@ -454,3 +455,49 @@ def test_paper_localizer_with_the_mount_estimated(synthetic_recording: Path, tmp
     assert estimated["success_rate"] >= fixed["success_rate"] - 0.02, (estimated["success_rate"], fixed["success_rate"])
     with pytest.raises(ConfigError, match=r"extractor\.mount"):
         build_pipeline(compose([*common, "extractor.mount=sometimes"]))
+
+
+def _bev_of(ground: np.ndarray, pose: np.ndarray, spec: BevSpec, cell: float) -> np.ndarray:
+    """The BEV (BGR) a vehicle at `pose` sees of a ground texture (`cell` metres per pixel, origin at its centre)."""
+    rows, cols = np.indices(spec.shape)
+    world = transform_points(pose, spec.pixel_to_vehicle(cols.ravel(), rows.ravel()))
+    gx = (world[:, 0] / cell + ground.shape[1] / 2).reshape(spec.shape).astype(np.float32)
+    gy = (world[:, 1] / cell + ground.shape[0] / 2).reshape(spec.shape).astype(np.float32)
+    grey = cv2.remap(ground, gx, gy, cv2.INTER_LINEAR)
+    return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+
+
+def test_the_floor_texture_measures_a_turn_the_lines_cannot() -> None:
+    """BevMotion with a search radius finds the heading change of a step from the texture alone (to half its
+    two-pixel candidate spacing, which is the yaw sigma of its step covariance), and the translation with it;
+    without the search a 3 degree turn is taken as none."""
+    spec = BevSpec()
+    rng = np.random.default_rng(0)
+    cell = 0.0025
+    ground = cv2.GaussianBlur(rng.uniform(0, 255, (1600, 1600)).astype(np.float32), (0, 0), 1.5).astype(np.uint8)
+    motion = BevMotion(spec, np.ones(spec.shape, bool))
+    start = np.array([-0.8, 0.1, 0.3])
+    step = np.array([0.02, 0.004, np.radians(3.0)])
+    before, after = _bev_of(ground, start, spec, cell), _bev_of(ground, compose_pose(start, step), spec, cell)
+    found, peak = motion.step(before, after, 0.0, np.radians(10.0))
+    spacing = 2 * spec.resolution / motion.reach
+    assert abs(found[2] - step[2]) < 0.5 * spacing and np.hypot(*(found[:2] - step[:2])) < spec.resolution
+    plain, plain_peak = motion.step(before, after, 0.0)
+    assert plain[2] == 0.0 and plain_peak < peak
+
+
+def test_a_texture_step_gives_constant_velocity_its_twist_before_any_estimate() -> None:
+    """Before any estimate has corrected the twist, the floor's measured step sets it (a start in a bend knows
+    its turn rate at once); once the twist is known, a texture step changes nothing."""
+    noise = MotionNoise(trans_per_m=0.1, rot_per_rad=0.1, rot_per_m=0.05, trans_per_s=0.1, rot_per_s=2.0, start_speed=1.0)
+    model = MotionModel(Motion.CONSTANT_VELOCITY, MotionNoise(), noise)
+    dt, step = 1 / 30, np.array([0.0167, 0.0, np.radians(0.84)])
+    model.observe(0.0, np.zeros(3), np.eye(3) * 1e-6)
+    texture = (step, np.diag([1e-10, 1e-10, 1e-10]))
+    predicted, _ = model.predict(np.zeros(3), np.eye(3) * 1e-6, dt, None, texture)
+    assert np.allclose(predicted, compose_pose(np.zeros(3), step), atol=1e-6)
+    assert np.allclose(model.velocity, step / dt, rtol=1e-3)
+    model.observe(dt, predicted, np.eye(3) * 1e-6)
+    known = model.velocity
+    model.predict(predicted, np.eye(3) * 1e-6, 2 * dt, None, (np.zeros(3), np.eye(3) * 1e-10))
+    assert np.allclose(model.velocity, known)

@@ -36,12 +36,53 @@ class BevMotion:
         g = cv2.cvtColor(bev_bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
         return (g - cv2.GaussianBlur(g, (0, 0), self.texture_px)) * self._weight
 
-    def step(self, previous_bev: np.ndarray, bev: np.ndarray, dyaw: float) -> tuple[np.ndarray, float]:
-        """((dx, dy, dyaw) of the vehicle in the previous frame, correlation peak 0..1)."""
+    @property
+    def reach(self) -> float:
+        """Distance from the vehicle origin to the BEV's farthest corner (metres)."""
+        return float(np.hypot(self.spec.x_max, max(abs(self.spec.y_min), abs(self.spec.y_max))))
+
+    @property
+    def step_covariance(self) -> np.ndarray:
+        """(3, 3) covariance of a searched step: two BEV pixels in translation (measured: ~0.7 px on the built-in
+        floors), and the heading change that moves the farthest ground by as much."""
+        sigma = 2.0 * self.spec.resolution
+        return np.diag([sigma**2, sigma**2, (sigma / self.reach) ** 2])
+
+    @property
+    def max_turn(self) -> float:
+        """The largest heading change two views can share ground over (radians): half the BEV's width seen from
+        the vehicle origin at its far edge. A turn beyond it leaves no common texture to correlate."""
+        return float(np.arctan2(0.5 * (self.spec.y_max - self.spec.y_min), self.spec.x_max))
+
+    def step(self, previous_bev: np.ndarray, bev: np.ndarray, dyaw: float, radius: float = 0.0) -> tuple[np.ndarray, float]:
+        """((dx, dy, dyaw) of the vehicle in the previous frame, correlation peak 0..1). With `radius` > 0 the
+        heading change is searched too, within `radius` (at most `max_turn`) of `dyaw`: the texture's correlation
+        peaks sharply at the true rotation (0.86 against 0.4 half a degree away), where a single arc leaves the
+        lines' heading change free (a constant-velocity start in a trefoil bend took 2 degrees a frame wrong)."""
+        previous = self._texture(previous_bev)
+        texture = self._texture(bev)
+        if radius <= 0.0:
+            return self._correlate(previous, texture, dyaw)
+        # candidates two BEV pixels apart at the view's far corner (the peak is about four wide), then a parabola
+        delta = 2.0 * self.spec.resolution / self.reach
+        k = max(1, int(np.ceil(min(radius, self.max_turn) / delta)))
+        candidates = dyaw + delta * np.arange(-k, k + 1)
+        results = [self._correlate(previous, texture, float(a)) for a in candidates]
+        peaks = np.array([p for _, p in results])
+        j = int(np.argmax(peaks))
+        if 0 < j < len(peaks) - 1:
+            den = peaks[j - 1] - 2.0 * peaks[j] + peaks[j + 1]
+            if den < 0.0:
+                best = float(candidates[j] + 0.5 * delta * (peaks[j - 1] - peaks[j + 1]) / den)
+                return self._correlate(previous, texture, best)
+        return results[j]
+
+    def _correlate(self, previous: np.ndarray, texture: np.ndarray, dyaw: float) -> tuple[np.ndarray, float]:
+        """The step at heading change `dyaw` between two textures (`_texture`), and its correlation peak."""
         centre = self.spec.vehicle_to_pixel(np.zeros((1, 2)))[0]  # the vehicle origin, in BEV (col, row)
         # the ground seen now is the old ground moved by the inverse step: rotate the heading change back out
         rot = cv2.getRotationMatrix2D((float(centre[0]), float(centre[1])), float(np.degrees(dyaw)), 1.0)
-        now = cv2.warpAffine(self._texture(bev), rot, bev.shape[1::-1], flags=cv2.INTER_LINEAR)
-        (sc, sr), peak = cv2.phaseCorrelate(self._texture(previous_bev), now, self._window)
+        now = cv2.warpAffine(texture, rot, texture.shape[1::-1], flags=cv2.INTER_LINEAR)
+        (sc, sr), peak = cv2.phaseCorrelate(previous, now, self._window)
         res = self.spec.resolution
         return np.array([sr * res, sc * res, dyaw]), float(peak)

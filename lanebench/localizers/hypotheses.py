@@ -37,7 +37,7 @@ from lanebench.geometry import transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.expected import DetectionRate, ViewGrid, cells_covered
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
-from lanebench.localizers.motion import Motion, MotionModel, propagate
+from lanebench.localizers.motion import MotionModel
 from lanebench.localizers.mount import MountFilter
 from lanebench.registration.field import FieldFit, FieldRegistration, ObservableMount, Prior
 
@@ -188,9 +188,14 @@ class HypothesisSet:
         p, c = pts[known], cls[known]
         prior = loc.registration_prior(pose) if prior_cov is None else loc._prior(pose, prior_cov, dt, mount)
         state = np.r_[pose if start is None else start, prior.mean[3:]]
-        seen = loc.observable_mount(p, c, state) if loc.field.estimate_mount else None  # the mount belongs to the image
+        seen = loc.observable_mount(p, c, state, mount) if loc.field.estimate_mount else None  # the mount belongs to the image
         free = seen is not None and seen.any
-        fit = self.field.fit(p, c, state, prior, free_mount=free, observable=seen if free else None)
+        obs = seen if free else None
+        if prior_cov is None or not (loc.settings.fusion and loc.settings.remap) or not len(p):
+            fit = self.field.fit(p, c, state, prior, free_mount=free, observable=obs)
+        else:
+            lever = float(np.sqrt(np.mean(np.sum(p**2, axis=1))))
+            fit = self.field.fit_remapped(p, c, state, prior, lever, free_mount=free, observable=obs)[0]
         return Fit(fit, known, prior, seen)
 
     def _update_mount(self, f: Fit, mount: MountFilter, pts: np.ndarray, cls: np.ndarray) -> None:
@@ -238,6 +243,7 @@ class HypothesisSet:
         loc = self.loc
         thin, thin_cls = self.search.thin(pts, cls)
         margin = self.search.margin(len(thin), self.probability)
+        fresh = replace(loc.mount_filter)  # each hypothesis's own filter starts at the calibration, with its spread
         fits = []
         for window in [self.window, None] if self.window is not None else [None]:
             t0 = time.perf_counter()
@@ -246,7 +252,7 @@ class HypothesisSet:
             self.searches += 1
             fits += [
                 f
-                for f in (self._fit(pts, cls, pose, None, 0.0) for pose in hits.poses)
+                for f in (self._fit(pts, cls, pose, None, 0.0, fresh) for pose in hits.poses)
                 if f.fit.inlier_fraction >= loc.settings.min_fit_fraction
             ]
         tracks = []
@@ -254,7 +260,7 @@ class HypothesisSet:
             motion = MotionModel(loc.motion.kind, loc.settings.odometry_noise, loc.settings.velocity_noise)
             motion.reset()
             motion.observe(timestamp, f.fit.pose, f.fit.covariance[:3, :3])
-            mount = replace(loc.mount_filter)  # a fresh filter: at the calibration, with its spread
+            mount = replace(fresh)
             self._update_mount(f, mount, pts, cls)
             tracks.append(Track(f.fit.pose, f.fit.covariance[:3, :3], cost, motion, mount, f.fit))
         self.window = None
@@ -270,28 +276,23 @@ class HypothesisSet:
                 kept.append(t)
         return kept
 
-    def _predict(self, track: Track, frame: FrameInput, step_bev: np.ndarray | None, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """A track's prediction: its own motion model, or the floor texture's step before it knows its velocity.
-        The model predicts in either case, so that the fit teaches it the twist (as the tracker's seed does):
-        a track that only ever took the texture's step never learnt its turn rate, held its heading through a
-        bend and drifted 15 degrees off, its pitch filter running away with it."""
-        loc = self.loc
-        predicted = track.motion.predict(track.pose, track.cov, frame.timestamp, frame.odometry_step)
-        kind = track.motion.resolve(frame.odometry_step is not None)
-        if kind == Motion.CONSTANT_VELOCITY and not track.motion.knows_velocity and step_bev is not None:
-            sigma = 2.0 * loc.extractor.bev.spec.resolution  # as the tracker's own seed
-            yaw_var = predicted[1][2, 2]
-            return propagate(track.pose, track.cov, step_bev, np.diag([sigma**2, sigma**2, yaw_var]))
-        return predicted
-
     def _track_fit(
-        self, track: Track, pts: np.ndarray, cls: np.ndarray, frame: FrameInput, step_bev: np.ndarray | None, dt: float
+        self,
+        track: Track,
+        pts: np.ndarray,
+        cls: np.ndarray,
+        frame: FrameInput,
+        texture: tuple[np.ndarray, np.ndarray] | None,
+        dt: float,
     ) -> Fit:
-        """A track's registration under its prediction; where the evidence contradicts the prediction (a bend
-        entered at constant velocity, an odometry slip), the prior widened by as much as the innovation says and
-        the fit redone, the twist following (as the tracker does)."""
+        """A track's registration under its own motion model's prediction (`texture`: the floor's step, which
+        measures the twist before the model knows it; the model predicts in either case, so that the fit teaches
+        it the twist: a track that only ever took the texture's step never learnt its turn rate, held its heading
+        through a bend and drifted 15 degrees off, its pitch filter running away with it). Where the evidence
+        contradicts the prediction (a bend entered at constant velocity, an odometry slip), the prior widened by
+        as much as the innovation says and the fit redone, the twist following (as the tracker does)."""
         loc = self.loc
-        predicted, cov = self._predict(track, frame, step_bev, dt)
+        predicted, cov = track.motion.predict(track.pose, track.cov, frame.timestamp, frame.odometry_step, texture)
         f = self._fit(pts, cls, predicted, cov, dt, track.mount)
         ratio = loc._innovation(f.fit, predicted, cov) / loc._innovation_limit
         if not (loc.settings.fusion and ratio > 1.0):
@@ -313,12 +314,11 @@ class HypothesisSet:
         if not self.tracks:
             self._start(pts, cls, frame.timestamp)
         else:
-            step_bev = None
-            if self._previous_bev is not None and loc.motion.resolve(frame.odometry_step is not None) == Motion.CONSTANT_VELOCITY:
-                step_bev, _ = loc.bev_motion.step(self._previous_bev, feats.bev, 0.0)
+            # every track's twist is as known as the others' (all started together): one texture step for all
+            texture = self.tracks[0].motion.texture_step(loc.bev_motion, self._previous_bev, frame)
             alive, fits = [], []
             for t in self.tracks:
-                f = self._track_fit(t, pts, cls, frame, step_bev, dt)
+                f = self._track_fit(t, pts, cls, frame, texture, dt)
                 if f.fit.inlier_fraction >= loc.settings.min_fit_fraction:
                     alive.append(t)
                     fits.append(f)

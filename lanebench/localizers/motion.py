@@ -13,12 +13,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from lanebench.errors import require
 from lanebench.geometry import compose, wrap_angle
-from lanebench.localizers.base import CALIBRATION_COLUMNS
+from lanebench.localizers.base import CALIBRATION_COLUMNS, FrameInput
+
+if TYPE_CHECKING:
+    from lanebench.features.bev_motion import BevMotion
 
 
 class Motion(StrEnum):
@@ -97,6 +101,15 @@ class _Learnt:
         self.mean = pred.params + gain @ correction
         self.cov = p_vv - gain @ p_pv + gain @ cov @ gain.T
         self.cross = cov @ gain.T
+
+    def measure(self, z: np.ndarray, scale: float, noise: np.ndarray) -> None:
+        """Kalman update by a direct measurement `z` of `scale` x the parameters with covariance `noise`
+        (the floor texture's step: the twist times the frame interval)."""
+        gain = self.cov * scale @ np.linalg.inv(scale**2 * self.cov + noise)
+        self.mean = self.mean + gain @ (z - scale * self.mean)
+        kept = np.eye(len(self.mean)) - scale * gain
+        self.cov = kept @ self.cov
+        self.cross = self.cross @ kept.T
 
 
 @dataclass(frozen=True)
@@ -195,10 +208,33 @@ class MotionModel:
             pred = self._prediction
             self._prediction = replace(pred, joint=pred.joint * factor)
 
+    def texture_step(
+        self, bev_motion: BevMotion, previous_bev: np.ndarray | None, frame: FrameInput
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The floor texture's step since the last estimate (step, covariance) for `predict`, when this frame's
+        prediction is constant velocity with no twist corrected yet (else None): its heading change searched
+        within three sigma of the twist's prior turn over the frame interval."""
+        dt = frame.timestamp - self._last_t if self._last_t is not None else 0.0
+        kind = self.resolve(frame.odometry_step is not None)
+        if kind != Motion.CONSTANT_VELOCITY or self.knows_velocity or previous_bev is None or frame.features is None or dt <= 0:
+            return None
+        bev = frame.features.bev
+        step, _ = bev_motion.step(previous_bev, bev, 0.0, 3.0 * float(np.sqrt(self._twist.cov[2, 2])) * dt)
+        return step, bev_motion.step_covariance
+
     def predict(
-        self, pose: np.ndarray, cov: np.ndarray, timestamp: float, odometry_step: np.ndarray | None
+        self,
+        pose: np.ndarray,
+        cov: np.ndarray,
+        timestamp: float,
+        odometry_step: np.ndarray | None,
+        texture: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(predicted pose, covariance) at `timestamp` from the last estimate `pose` with covariance `cov`."""
+        """(predicted pose, covariance) at `timestamp` from the last estimate `pose` with covariance `cov`.
+        `texture`: the step since the last estimate measured from the floor (step, covariance); at constant
+        velocity before any estimate has corrected the twist, it measures the twist first. The markings cannot:
+        along a single arc they leave the slide (heading and position together) to the twist's prior, so a start
+        in a bend kept a zero turn rate and its heading ran 0.8 degrees a frame off (trefoil, 30 fps)."""
         dt = timestamp - self._last_t if self._last_t is not None else 0.0
         kind = self.resolve(odometry_step is not None)
         if kind == Motion.ODOMETRY:
@@ -209,6 +245,8 @@ class MotionModel:
         if kind == Motion.NONE:
             zero = np.zeros(3)
             return propagate(pose, cov, zero, step_covariance(zero, dt, self.velocity_noise))
+        if texture is not None and not self.knows_velocity and dt > 0.0:
+            self._twist.measure(texture[0], dt, texture[1])
         return self._predict_velocity(np.asarray(pose, dtype=np.float64), np.asarray(cov, dtype=np.float64), timestamp, dt)
 
     def _predict_odometry(

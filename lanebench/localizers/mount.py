@@ -87,6 +87,24 @@ class MountFilter:
         """(2,) measured std of the pitch and roll rates (radians per second), from consecutive readings."""
         return self._scales()[1]
 
+    @property
+    def measured(self) -> np.ndarray:
+        """(2,) bool: the axes with a reading of their own within the horizon (their spread is measured, not guessed)."""
+        z = np.array([z for _, z in self._readings]).reshape(-1, 2)
+        return np.isfinite(z).any(axis=0)
+
+    def freed(self, pinned: ObservableMount) -> ObservableMount:
+        """The mount directions a registration frees under this filter's prior: those the frame pins by itself
+        (`pinned`) and every axis whose wobble the filter has measured. An axis never read is held at the prior's
+        mean: under the first guess's 2 degree spread, a single arc (which cannot tell the mount from the pose)
+        let the data's small biases slide the pose and mount along its flat valley, 16 degrees of pitch and 14 of
+        heading at a better cost than the truth's; a tracker started there ran to 7 degrees of pitch and 6 of heading."""
+        m = self.measured
+        if m.all():
+            return ObservableMount.every(pinned.jacobian)
+        u, sv, _ = np.linalg.svd(np.column_stack([pinned.basis, np.eye(2)[:, m]]), full_matrices=False)
+        return ObservableMount(pinned.jacobian, u[:, sv > 1e-9])
+
     def prior(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(mean, variance) of this frame's mount: last estimate + random walk, pulled to the calibration."""
         self._dt = dt

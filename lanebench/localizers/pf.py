@@ -56,7 +56,7 @@ from lanebench.localizers.base import (
     ViewData,
     covariance_columns,
 )
-from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, composition_jacobians, step_covariance
+from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, composition_jacobians
 from lanebench.localizers.mount import MountFilter
 from lanebench.localizers.robust import RobustSettings, marking_points
 from lanebench.registration.field import (
@@ -324,19 +324,14 @@ class ParticleFilter:
         """Move every particle by the motion step plus its own noise draw. Constant velocity with no motion
         seen yet takes the step from the floor texture's motion between the BEVs (the robust tracker's seed)."""
         base = self._estimate if self._estimate is not None else np.zeros(3)  # the motion filter's last estimate
-        predicted, cov_pred = self.motion.predict(base, self._estimate_cov, frame.timestamp, frame.odometry_step)
+        has_odometry = frame.odometry_step is not None
+        texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame)
+        predicted, cov_pred = self.motion.predict(base, self._estimate_cov, frame.timestamp, frame.odometry_step, texture)
         step = relative(base, predicted)
         moved, turn = composition_jacobians(base, step)
         # the particles carry the estimate's own spread: they move by the step's (in the vehicle frame they move in)
         step_cov = turn.T @ (cov_pred - moved @ self._estimate_cov @ moved.T) @ turn
-        self._resolved = self.motion.resolve(frame.odometry_step is not None)
-        seen = frame.features is not None and self._previous_bev is not None
-        if self._resolved == Motion.CONSTANT_VELOCITY and not self.motion.knows_velocity and seen:
-            assert frame.features is not None and self._previous_bev is not None
-            step, _ = self.bev_motion.step(self._previous_bev, frame.features.bev, 0.0)
-            dt = frame.timestamp - self._last_t if self._last_t is not None else 0.0
-            sigma = 2.0 * self.extractor.bev.spec.resolution  # the robust tracker's measured texture-step error
-            step_cov = step_covariance(step, dt, self.settings.velocity_noise) + np.diag([sigma**2, sigma**2, 0.0])
+        self._resolved = self.motion.resolve(has_odometry)
         noise = self._rng.normal(size=self.particles.shape) * np.sqrt(np.maximum(np.diag(step_cov), 0.0))
         self.particles = compose_many(self.particles, step + noise)
 
@@ -548,9 +543,15 @@ class ParticleFilter:
         if not self.field.estimate_mount:
             fit, degeneracy, _ = self.field.fit_remapped(pts, cls, prior.mean, prior, lever, remap=False, free_mount=False)
             return fit, degeneracy
+        weak = weak_pose_information(self.lane_width)
         seen = ObservableMount.every(self.field.mount.jacobian(pts, mean_m)[1])
-        fit, degeneracy, _ = self.field.fit_remapped(pts, cls, prior.mean, prior, lever, free_mount=True, observable=seen)
-        pinned = self.field.observable_mount(pts, cls, fit.state, weak_pose_information(self.lane_width))
+        if not self.mount_filter.measured.all():  # an axis never read is held (MountFilter.freed)
+            before = self.field.observable_mount(pts, cls, prior.mean, weak)
+            seen = seen if before is None else self.mount_filter.freed(before)
+        fit, degeneracy, _ = self.field.fit_remapped(
+            pts, cls, prior.mean, prior, lever, free_mount=seen.any, observable=seen if seen.any else None
+        )
+        pinned = self.field.observable_mount(pts, cls, fit.state, weak)
         self.mount_filter.update(mean_m, var_m, fit, seen, pinned)
         return fit, degeneracy
 

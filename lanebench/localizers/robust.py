@@ -42,7 +42,7 @@ from lanebench.localizers.base import (
 )
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
 from lanebench.localizers.hypotheses import HypothesisSet
-from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate
+from lanebench.localizers.motion import Motion, MotionModel, MotionNoise
 from lanebench.localizers.mount import MountFilter
 from lanebench.registration.field import (
     FieldFit,
@@ -243,7 +243,8 @@ class RobustLocalizer:
         if self._first:
             predicted, cov_pred = self._pose.copy(), self._cov.copy()
         else:
-            predicted, cov_pred = self.motion.predict(self._pose, self._cov, frame.timestamp, frame.odometry_step)
+            texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame)
+            predicted, cov_pred = self.motion.predict(self._pose, self._cov, frame.timestamp, frame.odometry_step, texture)
             self._resolved = self.motion.resolve(frame.odometry_step is not None)
         self._first = False
         self._last_t = frame.timestamp
@@ -261,12 +262,6 @@ class RobustLocalizer:
         first, degeneracy, remapped = self.field.fit_remapped(
             pts, cls, np.r_[predicted, prior.mean[3:]], prior, lever, remap=remap, free_mount=free, observable=seen
         )
-        if self._needs_seed(frame):
-            predicted, cov_pred = self._seed(frame, first)
-            prior = self._prior(predicted, cov_pred, dt)
-            first, degeneracy, remapped = self.field.fit_remapped(
-                pts, cls, np.r_[predicted, prior.mean[3:]], prior, lever, remap=remap, free_mount=free, observable=seen
-            )
         fits = [first]
         # a frame that leaves the pose free along some direction cannot tell dash-period shifts apart either
         starts = [predicted, *([] if remapped is not None else self._starts(predicted, cov_pred, first.cost))]
@@ -339,14 +334,22 @@ class RobustLocalizer:
         self._watch(lost and contradicts, float(np.hypot(*(best.pose[:2] - origin))), at_once=lost and halved)
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
-    def observable_mount(self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray) -> ObservableMount | None:
-        """The mount directions the tracker frees with the pose (None: no points): every one. Where the frame
-        cannot tell the mount from the pose (a single arc), the mount filter's measured spread and the motion
-        prior decide; holding such a direction at a stale value instead put the whole pitch error into the
-        heading (oval, ±1.5° wobble, 10 fps, constant velocity: 91.7 % of frames within 5 cm / 2°)."""
+    def observable_mount(
+        self, pts: np.ndarray, cls: np.ndarray, state: np.ndarray, mount: MountFilter | None = None
+    ) -> ObservableMount | None:
+        """The mount directions the tracker frees with the pose (None: no points), under `mount` (a hypothesis's
+        own filter; default the tracker's): every one the filter has measured the wobble of, and those the frame
+        pins by itself (`MountFilter.freed`). Where the frame cannot tell the mount from the pose (a single arc),
+        the filter's measured spread and the motion prior decide; holding such a direction at a stale value
+        instead put the whole pitch error into the heading (oval, ±1.5° wobble, 10 fps, constant velocity:
+        91.7 % of frames within 5 cm / 2°)."""
         if len(pts) == 0:
             return None
-        return ObservableMount.every(self.field.mount.jacobian(pts, state[3:])[1])
+        f = self.mount_filter if mount is None else mount
+        if f.measured.all():
+            return ObservableMount.every(self.field.mount.jacobian(pts, state[3:])[1])
+        pinned = self.field.observable_mount(pts, cls, state, self._weak_pose_information())
+        return None if pinned is None else f.freed(pinned)
 
     # ------------------------------------------------------------------ global initialisation and recovery
 
@@ -405,23 +408,6 @@ class RobustLocalizer:
         est.numbers.update(covariance_columns(winner.cov))
         self.search = None
         return est
-
-    def _needs_seed(self, frame: FrameInput) -> bool:
-        """Constant velocity with no motion seen yet, and a previous BEV to measure it from."""
-        return (
-            self.motion.resolve(frame.odometry_step is not None) == Motion.CONSTANT_VELOCITY
-            and not self.motion.knows_velocity
-            and self._previous_bev is not None
-        )
-
-    def _seed(self, frame: FrameInput, probe: FieldFit) -> tuple[np.ndarray, np.ndarray]:
-        """Prediction from the floor texture's motion since the last frame (heading change from the lines)."""
-        assert frame.features is not None and self._previous_bev is not None
-        dyaw = float(wrap_angle(probe.pose[2] - self._pose[2]))
-        step, _ = self.bev_motion.step(self._previous_bev, frame.features.bev, dyaw)
-        sigma = 2.0 * self.extractor.bev.spec.resolution  # measured: ~0.7 BEV px on the built-in floors
-        yaw_var = probe.covariance[2, 2] + self._cov[2, 2]
-        return propagate(self._pose, self._cov, step, np.diag([sigma**2, sigma**2, yaw_var]))
 
     def _innovation(self, fit: FieldFit, predicted: np.ndarray, cov_pred: np.ndarray) -> float:
         """Normalised innovation squared of the correction: under the model it is chi-square, 3 dof."""
