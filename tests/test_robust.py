@@ -5,6 +5,7 @@ run that the paper localizer cannot match."""
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -21,7 +22,8 @@ from lanebench.features.mount import MountModel
 from lanebench.geometry import compose as compose_pose
 from lanebench.geometry import relative, transform_points
 from lanebench.lanemap import LaneMap, LineClass, _split_short_long
-from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, propagate, step_covariance
+from lanebench.localizers import FrameInput
+from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, TextureStep, propagate, step_covariance
 from lanebench.pipeline import build_pipeline
 from lanebench.recording import MapInfo
 from lanebench.registration.field import FieldRegistration, FieldSettings, Prior
@@ -488,16 +490,17 @@ def test_the_floor_texture_measures_a_turn_the_lines_cannot() -> None:
 
 def test_a_texture_step_gives_constant_velocity_its_twist_before_any_estimate() -> None:
     """Before any estimate has corrected the twist, the floor's measured step sets it (a start in a bend knows
-    its turn rate at once); once the twist is known, a texture step changes nothing."""
+    its turn rate at once); once an estimate has, the texture is not asked again."""
     noise = MotionNoise(trans_per_m=0.1, rot_per_rad=0.1, rot_per_m=0.05, trans_per_s=0.1, rot_per_s=2.0, start_speed=1.0)
     model = MotionModel(Motion.CONSTANT_VELOCITY, MotionNoise(), noise)
     dt, step = 1 / 30, np.array([0.0167, 0.0, np.radians(0.84)])
     model.observe(0.0, np.zeros(3), np.eye(3) * 1e-6)
-    texture = (step, np.diag([1e-10, 1e-10, 1e-10]))
-    predicted, _ = model.predict(np.zeros(3), np.eye(3) * 1e-6, dt, None, texture)
+    predicted, _ = model.predict(np.zeros(3), np.eye(3) * 1e-6, dt, None, TextureStep(step, np.eye(3) * 1e-10))
     assert np.allclose(predicted, compose_pose(np.zeros(3), step), atol=1e-6)
     assert np.allclose(model.velocity, step / dt, rtol=1e-3)
     model.observe(dt, predicted, np.eye(3) * 1e-6)
-    known = model.velocity
-    model.predict(predicted, np.eye(3) * 1e-6, 2 * dt, None, (np.zeros(3), np.eye(3) * 1e-10))
-    assert np.allclose(model.velocity, known)
+    assert model.knows_velocity
+    spec = BevSpec()
+    bev = np.zeros((*spec.shape, 3), np.uint8)
+    frame = FrameInput(2, 2 * dt, SimpleNamespace(bev=bev), None)
+    assert model.texture_step(BevMotion(spec, np.ones(spec.shape, bool)), bev, frame) is None

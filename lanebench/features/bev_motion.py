@@ -25,6 +25,7 @@ class BevMotion:
     texture_px: float = 4.0  # high-pass scale (BEV pixels): keeps texture, drops shading
     _weight: np.ndarray = field(init=False, repr=False)
     _window: np.ndarray = field(init=False, repr=False)
+    _recent: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, init=False, repr=False)
 
     def __post_init__(self) -> None:
         k = int(4 * self.texture_px) | 1
@@ -33,8 +34,14 @@ class BevMotion:
         self._window = cv2.createHanningWindow(self.roi.shape[::-1], cv2.CV_32F)
 
     def _texture(self, bev_bgr: np.ndarray) -> np.ndarray:
+        """The high-passed, masked grey of a BEV; the last two are kept (each frame's is the next one's previous)."""
+        for image, texture in self._recent:
+            if image is bev_bgr:
+                return texture
         g = cv2.cvtColor(bev_bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
-        return (g - cv2.GaussianBlur(g, (0, 0), self.texture_px)) * self._weight
+        texture = (g - cv2.GaussianBlur(g, (0, 0), self.texture_px)) * self._weight
+        self._recent = [*self._recent[-1:], (bev_bgr, texture)]
+        return texture
 
     @property
     def reach(self) -> float:

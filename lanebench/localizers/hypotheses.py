@@ -37,7 +37,7 @@ from lanebench.geometry import transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.expected import DetectionRate, ViewGrid, cells_covered
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
-from lanebench.localizers.motion import MotionModel
+from lanebench.localizers.motion import MotionModel, TextureStep
 from lanebench.localizers.mount import MountFilter
 from lanebench.registration.field import FieldFit, FieldRegistration, ObservableMount, Prior
 
@@ -282,7 +282,7 @@ class HypothesisSet:
         pts: np.ndarray,
         cls: np.ndarray,
         frame: FrameInput,
-        texture: tuple[np.ndarray, np.ndarray] | None,
+        texture: TextureStep | None,
         dt: float,
     ) -> Fit:
         """A track's registration under its own motion model's prediction (`texture`: the floor's step, which

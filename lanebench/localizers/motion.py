@@ -102,14 +102,21 @@ class _Learnt:
         self.cov = p_vv - gain @ p_pv + gain @ cov @ gain.T
         self.cross = cov @ gain.T
 
-    def measure(self, z: np.ndarray, scale: float, noise: np.ndarray) -> None:
-        """Kalman update by a direct measurement `z` of `scale` x the parameters with covariance `noise`
-        (the floor texture's step: the twist times the frame interval)."""
-        gain = self.cov * scale @ np.linalg.inv(scale**2 * self.cov + noise)
-        self.mean = self.mean + gain @ (z - scale * self.mean)
-        kept = np.eye(len(self.mean)) - scale * gain
+    def measure(self, m: TextureStep, dt: float) -> None:
+        """Kalman update by the floor texture's step over `dt`, a direct measurement of the twist times `dt`."""
+        gain = self.cov * dt @ np.linalg.inv(dt**2 * self.cov + m.covariance)
+        self.mean = self.mean + gain @ (m.step - dt * self.mean)
+        kept = np.eye(len(self.mean)) - dt * gain
         self.cov = kept @ self.cov
         self.cross = self.cross @ kept.T
+
+
+@dataclass(frozen=True)
+class TextureStep:
+    """The vehicle's step between two frames measured from the floor texture (`BevMotion.step`)."""
+
+    step: np.ndarray  # (3,) dx, dy, dyaw in the earlier frame
+    covariance: np.ndarray  # (3, 3)
 
 
 @dataclass(frozen=True)
@@ -138,7 +145,8 @@ class MotionModel:
     (`trans_per_s`, `rot_per_s` per square-root second) and each registration informs the pose only,
     so the twist moves by the correction times the pose-twist correlation. A correction along a
     direction the markings barely constrain is then mostly prior and barely moves the twist; taking
-    the twist as the difference of the last two estimates instead integrates every such error.
+    the twist as the difference of the last two estimates instead integrates every such error. Before
+    any estimate, the floor texture's step measures the twist directly (`texture_step`).
     """
 
     kind: Motion
@@ -208,19 +216,18 @@ class MotionModel:
             pred = self._prediction
             self._prediction = replace(pred, joint=pred.joint * factor)
 
-    def texture_step(
-        self, bev_motion: BevMotion, previous_bev: np.ndarray | None, frame: FrameInput
-    ) -> tuple[np.ndarray, np.ndarray] | None:
-        """The floor texture's step since the last estimate (step, covariance) for `predict`, when this frame's
-        prediction is constant velocity with no twist corrected yet (else None): its heading change searched
-        within three sigma of the twist's prior turn over the frame interval."""
+    def texture_step(self, bev_motion: BevMotion, previous_bev: np.ndarray | None, frame: FrameInput) -> TextureStep | None:
+        """The floor texture's step since the last estimate for `predict`, when this frame's prediction is constant
+        velocity with no twist corrected yet (else None): its heading change searched within three sigma of the
+        twist's prior turn over the frame interval. Measured on every frame, the texture's speed lost laps
+        (the rectangle at 10 fps: 100 -> 92.5 %; its bends approached at a biased speed)."""
         dt = frame.timestamp - self._last_t if self._last_t is not None else 0.0
         kind = self.resolve(frame.odometry_step is not None)
         if kind != Motion.CONSTANT_VELOCITY or self.knows_velocity or previous_bev is None or frame.features is None or dt <= 0:
             return None
-        bev = frame.features.bev
-        step, _ = bev_motion.step(previous_bev, bev, 0.0, 3.0 * float(np.sqrt(self._twist.cov[2, 2])) * dt)
-        return step, bev_motion.step_covariance
+        radius = 3.0 * float(np.sqrt(self._twist.cov[2, 2])) * dt
+        step, _ = bev_motion.step(previous_bev, frame.features.bev, 0.0, radius)
+        return TextureStep(step, bev_motion.step_covariance)
 
     def predict(
         self,
@@ -228,13 +235,13 @@ class MotionModel:
         cov: np.ndarray,
         timestamp: float,
         odometry_step: np.ndarray | None,
-        texture: tuple[np.ndarray, np.ndarray] | None = None,
+        texture: TextureStep | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(predicted pose, covariance) at `timestamp` from the last estimate `pose` with covariance `cov`.
-        `texture`: the step since the last estimate measured from the floor (step, covariance); at constant
-        velocity before any estimate has corrected the twist, it measures the twist first. The markings cannot:
-        along a single arc they leave the slide (heading and position together) to the twist's prior, so a start
-        in a bend kept a zero turn rate and its heading ran 0.8 degrees a frame off (trefoil, 30 fps)."""
+        `texture` (`texture_step`): at constant velocity, the floor's measurement of the twist, taken before
+        predicting. The markings cannot measure it where they leave the slide along a single arc (heading and
+        position together) to the twist's prior: without it a start in a bend kept a zero turn rate and its
+        heading ran 0.8 degrees a frame off (trefoil, 30 fps)."""
         dt = timestamp - self._last_t if self._last_t is not None else 0.0
         kind = self.resolve(odometry_step is not None)
         if kind == Motion.ODOMETRY:
@@ -245,8 +252,8 @@ class MotionModel:
         if kind == Motion.NONE:
             zero = np.zeros(3)
             return propagate(pose, cov, zero, step_covariance(zero, dt, self.velocity_noise))
-        if texture is not None and not self.knows_velocity and dt > 0.0:
-            self._twist.measure(texture[0], dt, texture[1])
+        if texture is not None and dt > 0.0:
+            self._twist.measure(texture, dt)
         return self._predict_velocity(np.asarray(pose, dtype=np.float64), np.asarray(cov, dtype=np.float64), timestamp, dt)
 
     def _predict_odometry(

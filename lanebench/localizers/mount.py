@@ -89,9 +89,14 @@ class MountFilter:
 
     @property
     def measured(self) -> np.ndarray:
-        """(2,) bool: the axes with a reading of their own within the horizon (their spread is measured, not guessed)."""
+        """(2,) bool: the axes whose readings within the horizon weigh at least as much as the first guesses
+        (`prior_s` seconds of frames): their spread and rate are measured, not guessed. One reading did not do:
+        freed after it under the first guess's 10 degrees per second, a 10 fps start in a trefoil bend moved its
+        pitch by a degree on its second frame, and its heading and turn rate with it."""
+        t = np.array([t for t, _ in self._readings])
         z = np.array([z for _, z in self._readings]).reshape(-1, 2)
-        return np.isfinite(z).any(axis=0)
+        sample_s = float(np.mean(np.diff(t))) if len(t) > 1 else 0.0
+        return np.sum(np.isfinite(z), axis=0) * sample_s >= self.prior_s
 
     def freed(self, pinned: ObservableMount) -> ObservableMount:
         """The mount directions a registration frees under this filter's prior: those the frame pins by itself
@@ -121,15 +126,20 @@ class MountFilter:
         seen: ObservableMount | None,
         pinned: ObservableMount | None = None,
     ) -> None:
-        """Take a fit's mount in the directions it freed (`seen`); the others keep the prior's spread. The
-        measured spread learns from the directions the frame pinned by itself (`pinned`; None: nothing, e.g. a
-        search's hypothesis): where the frame cannot tell the mount from the pose (a single arc), the fit's
-        mount is the prior's and the data's small biases, not a measurement of the wobble."""
-        if fit is None or seen is None or not seen.any:
+        """Carry a fit's mount (freed in the directions `seen`) in the directions the frame pinned by itself
+        (`pinned`; None: `seen`); the others keep the prior's mean and spread, and the measured spread learns
+        from the pinned ones only. Where the frame cannot tell the mount from the pose (a single arc), the fit's
+        mount is the prior's and the data's small biases, not a measurement of the wobble: carried from frame to
+        frame, those biases added up along the arc's flat valley (a start in a trefoil bend: pitch 3 degrees,
+        roll 1.8, heading 4.9 off within 36 frames, its odometry holding the turn)."""
+        take = seen if pinned is None or seen is None else pinned
+        if fit is None or seen is None or not seen.any or not take.any:
             self.mean, self.var = prior_mean.copy(), prior_var.copy()
         else:
-            held = np.eye(2) - seen.basis @ seen.basis.T
-            self.mean, self.var = fit.mount, np.diag(fit.covariance[3:, 3:] + held @ np.diag(prior_var) @ held).copy()
+            kept = take.basis @ take.basis.T
+            held = np.eye(2) - kept
+            self.mean = prior_mean + kept @ (fit.mount - prior_mean)
+            self.var = np.diag(kept @ fit.covariance[3:, 3:] @ kept + held @ np.diag(prior_var) @ held).copy()
         self._time += self._dt
         if fit is not None and pinned is not None and pinned.any:
             self._learn(prior_mean, prior_var, fit, np.sum(pinned.basis**2, axis=1))
