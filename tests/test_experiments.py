@@ -39,6 +39,7 @@ EXPECTED = {
     "pf_start": ["pf_start.csv", "pf_start.md"],
     "seeds": ["seeds.csv", "seeds.md"],
     "map_classes": ["map_classes.csv", "map_classes.md"],
+    "starts": ["starts.csv", "starts.md", "starts_runs.csv"],
 }
 
 

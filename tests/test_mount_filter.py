@@ -74,23 +74,18 @@ def test_a_minute_of_frames_that_pin_only_the_roll_keeps_the_measured_pitch_spre
     assert np.degrees(f.spread[0]) < 1.2 * measured  # not the 2 degree first guess
 
 
-def test_an_axis_is_held_until_its_readings_outweigh_the_first_guess() -> None:
-    """A registration frees what the frame pins by itself and every axis whose wobble the filter has measured
-    (readings worth the first guesses' second of frames); an axis not yet measured stays at the prior (under the
-    first guess's 2 degree spread a single arc slid the pitch 16 degrees)."""
+def test_an_axis_never_read_is_held_and_a_read_one_is_freed() -> None:
+    """A registration frees what the frame pins by itself and every axis whose wobble the filter has measured;
+    an axis never read stays at the prior (under the first guess's spread a single arc slid the pitch 16 degrees)."""
     f = MountFilter(sigma=np.radians(2.0), rate=np.radians(10.0))
     nothing = ObservableMount(np.zeros((1, 2, 2)), np.zeros((2, 0)))
     assert not f.freed(nothing).any
     roll_only = ObservableMount(np.zeros((1, 2, 2)), np.array([[0.0], [1.0]]))
     assert np.allclose(np.abs(f.freed(roll_only).basis), [[0.0], [1.0]])
-    for k in range(int(FPS) + 1):
-        mean, var = f.prior(1.0 / FPS)
-        cov = np.zeros((5, 5))
-        cov[3:, 3:] = np.diag([var[0], 1.0 / (1.0 / var[1] + 1.0 / NOISE**2)])
-        fit = FieldFit(np.r_[0.0, 0.0, 0.0, mean], np.zeros((5, 5)), cov, 0.0, 1.0, 0.01, 100, 5)
-        f.update(mean, var, fit, roll_only, roll_only)
-        if k == 1:
-            assert not f.measured.any()  # two readings are no measurement of the wobble yet
+    mean, var = f.prior(1.0 / FPS)
+    cov = np.zeros((5, 5))
+    cov[3:, 3:] = np.diag([var[0], 1.0 / (1.0 / var[1] + 1.0 / NOISE**2)])
+    f.update(mean, var, FieldFit(np.r_[0.0, 0.0, 0.0, mean], np.zeros((5, 5)), cov, 0.0, 1.0, 0.01, 100, 5), roll_only, roll_only)
     assert list(f.measured) == [False, True]
-    assert np.allclose(np.abs(f.freed(nothing).basis), [[0.0], [1.0]])  # the roll, measured, is free from now on
+    assert np.allclose(np.abs(f.freed(nothing).basis), [[0.0], [1.0]])  # the roll, read once, is free from now on
     assert f.freed(ObservableMount(np.zeros((1, 2, 2)), np.array([[1.0], [0.0]]))).basis.shape == (2, 2)

@@ -89,14 +89,9 @@ class MountFilter:
 
     @property
     def measured(self) -> np.ndarray:
-        """(2,) bool: the axes whose readings within the horizon weigh at least as much as the first guesses
-        (`prior_s` seconds of frames): their spread and rate are measured, not guessed. One reading did not do:
-        freed after it under the first guess's 10 degrees per second, a 10 fps start in a trefoil bend moved its
-        pitch by a degree on its second frame, and its heading and turn rate with it."""
-        t = np.array([t for t, _ in self._readings])
+        """(2,) bool: the axes with a reading of their own within the horizon (their spread is measured, not guessed)."""
         z = np.array([z for _, z in self._readings]).reshape(-1, 2)
-        sample_s = float(np.mean(np.diff(t))) if len(t) > 1 else 0.0
-        return np.sum(np.isfinite(z), axis=0) * sample_s >= self.prior_s
+        return np.isfinite(z).any(axis=0)
 
     def freed(self, pinned: ObservableMount) -> ObservableMount:
         """The mount directions a registration frees under this filter's prior: those the frame pins by itself
