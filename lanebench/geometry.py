@@ -23,6 +23,11 @@ def matrix_to_pose(m: np.ndarray) -> np.ndarray:
     return np.array([m[0, 2], m[1, 2], np.arctan2(m[1, 0], m[0, 0])])
 
 
+def rms_distance(points: np.ndarray) -> float:
+    """RMS distance of (N, 2) points from the origin: a heading change moves them by this many metres per radian."""
+    return float(np.sqrt(np.mean(np.sum(points**2, axis=1))))
+
+
 def transform_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Apply pose (x, y, yaw) to Nx2 points."""
     c, s = np.cos(pose[2]), np.sin(pose[2])

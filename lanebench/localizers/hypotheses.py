@@ -33,7 +33,7 @@ import numpy as np
 from scipy.stats import norm
 
 from lanebench.features.segment import grid_downsample
-from lanebench.geometry import transform_points, wrap_angle
+from lanebench.geometry import rms_distance, transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
 from lanebench.localizers.expected import DetectionRate, ViewGrid, cells_covered
 from lanebench.localizers.global_search import GlobalSearch, SearchWindow
@@ -194,8 +194,7 @@ class HypothesisSet:
         if prior_cov is None or not (loc.settings.fusion and loc.settings.remap) or not len(p):
             fit = self.field.fit(p, c, state, prior, free_mount=free, observable=obs)
         else:
-            lever = float(np.sqrt(np.mean(np.sum(p**2, axis=1))))
-            fit = self.field.fit_remapped(p, c, state, prior, lever, free_mount=free, observable=obs)[0]
+            fit = self.field.fit_remapped(p, c, state, prior, rms_distance(p), free_mount=free, observable=obs)[0]
         return Fit(fit, known, prior, seen)
 
     def _update_mount(self, f: Fit, mount: MountFilter, pts: np.ndarray, cls: np.ndarray) -> None:

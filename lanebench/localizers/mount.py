@@ -105,6 +105,19 @@ class MountFilter:
         u, sv, _ = np.linalg.svd(np.column_stack([pinned.basis, np.eye(2)[:, m]]), full_matrices=False)
         return ObservableMount(pinned.jacobian, u[:, sv > 1e-9])
 
+    def free_directions(
+        self, field: FieldRegistration, points: np.ndarray, classes: np.ndarray, state: np.ndarray, pose_information: np.ndarray
+    ) -> ObservableMount | None:
+        """The mount directions a registration from `state` frees (None: no points): every one once both axes are
+        measured, else `freed` of what the cloud pins apart from the pose (under `pose_information`), tested only
+        then (it costs a residual evaluation with the mount's derivative)."""
+        if len(points) == 0:
+            return None
+        if self.measured.all():
+            return ObservableMount.every(field.mount.jacobian(points, state[3:])[1])
+        pinned = field.observable_mount(points, classes, state, pose_information)
+        return None if pinned is None else self.freed(pinned)
+
     def prior(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(mean, variance) of this frame's mount: last estimate + random walk, pulled to the calibration."""
         self._dt = dt

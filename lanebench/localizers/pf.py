@@ -44,7 +44,7 @@ from lanebench.features.line_classes import edge_band
 from lanebench.features.mount import MountModel
 from lanebench.features.onboard import OnboardExtractor
 from lanebench.features.segment import grid_downsample
-from lanebench.geometry import relative, transform_points, wrap_angle
+from lanebench.geometry import relative, rms_distance, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass
 from lanebench.localizers.base import (
     CALIBRATION_COLUMNS,
@@ -322,7 +322,7 @@ class ParticleFilter:
 
     def _predict(self, frame: FrameInput) -> None:
         """Move every particle by the motion step plus its own noise draw. Constant velocity with no motion
-        seen yet takes the step from the floor texture's motion between the BEVs (the robust tracker's seed)."""
+        seen yet measures its twist from the floor texture's motion between the BEVs (`MotionModel.texture_step`)."""
         base = self._estimate if self._estimate is not None else np.zeros(3)  # the motion filter's last estimate
         has_odometry = frame.odometry_step is not None
         texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame)
@@ -453,7 +453,7 @@ class ParticleFilter:
             pts, cls = pts[~out], cls[~out]
         if len(pts) < s.min_source_points:
             return self._keep(frame, predicted, "lost", t0, skipped)
-        lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))
+        lever = rms_distance(pts)
         fit, degeneracy = self._refine(pts, cls, prior_mode, lever, dt) if prior_mode is not None else (None, float("inf"))
         mount = fit.mount if fit is not None else np.zeros(2)
         if fit is not None and prior_mode is not None:
@@ -544,10 +544,9 @@ class ParticleFilter:
             fit, degeneracy, _ = self.field.fit_remapped(pts, cls, prior.mean, prior, lever, remap=False, free_mount=False)
             return fit, degeneracy
         weak = weak_pose_information(self.lane_width)
-        seen = ObservableMount.every(self.field.mount.jacobian(pts, mean_m)[1])
-        if not self.mount_filter.measured.all():  # an axis never read is held (MountFilter.freed)
-            before = self.field.observable_mount(pts, cls, prior.mean, weak)
-            seen = seen if before is None else self.mount_filter.freed(before)
+        seen = self.mount_filter.free_directions(self.field, pts, cls, prior.mean, weak)  # an axis never read is held
+        if seen is None:  # no points: nothing to pin
+            seen = ObservableMount.every(self.field.mount.jacobian(pts, mean_m)[1])
         fit, degeneracy, _ = self.field.fit_remapped(
             pts, cls, prior.mean, prior, lever, free_mount=seen.any, observable=seen if seen.any else None
         )

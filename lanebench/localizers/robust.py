@@ -28,7 +28,7 @@ from lanebench.features.line_classes import classify_pixels, edge_band
 from lanebench.features.mount import MountModel
 from lanebench.features.onboard import OnboardExtractor
 from lanebench.features.segment import grid_downsample
-from lanebench.geometry import compose, transform_points, wrap_angle
+from lanebench.geometry import compose, rms_distance, transform_points, wrap_angle
 from lanebench.lanemap import LaneMap, LineClass, with_colour
 from lanebench.localizers.base import (
     CALIBRATION_COLUMNS,
@@ -257,7 +257,7 @@ class RobustLocalizer:
         # the mount is freed only where the image pins it apart from the pose; else the filtered mount stands
         seen = self.observable_mount(pts, cls, np.r_[predicted, prior.mean[3:]]) if self.field.estimate_mount else None
         free = seen is not None and seen.any
-        lever = float(np.sqrt(np.mean(np.sum(pts**2, axis=1))))  # how far the points sit from the vehicle origin
+        lever = rms_distance(pts)  # how far the points sit from the vehicle origin
         remap = s.fusion and s.remap  # Zhang et al.'s solution remapping (FieldRegistration.fit_remapped)
         first, degeneracy, remapped = self.field.fit_remapped(
             pts, cls, np.r_[predicted, prior.mean[3:]], prior, lever, remap=remap, free_mount=free, observable=seen
@@ -343,13 +343,8 @@ class RobustLocalizer:
         the filter's measured spread and the motion prior decide; holding such a direction at a stale value
         instead put the whole pitch error into the heading (oval, ±1.5° wobble, 10 fps, constant velocity:
         91.7 % of frames within 5 cm / 2°)."""
-        if len(pts) == 0:
-            return None
         f = self.mount_filter if mount is None else mount
-        if f.measured.all():
-            return ObservableMount.every(self.field.mount.jacobian(pts, state[3:])[1])
-        pinned = self.field.observable_mount(pts, cls, state, self._weak_pose_information())
-        return None if pinned is None else f.freed(pinned)
+        return f.free_directions(self.field, pts, cls, state, self._weak_pose_information())
 
     # ------------------------------------------------------------------ global initialisation and recovery
 
@@ -401,7 +396,7 @@ class RobustLocalizer:
         self._pose, self._cov, self.motion, self._first = winner.pose.copy(), winner.cov.copy(), winner.motion, False
         self.mount_filter = winner.mount
         self._previous_bev = frame.features.bev
-        lever = float(np.sqrt(np.mean(np.sum(est.view.source_vehicle**2, axis=1))))
+        lever = rms_distance(est.view.source_vehicle)
         est.status = self._health(winner.fit, winner.cov, 0.0, weakest_std(winner.fit.information, lever))
         self._fit_ok = winner.fit.inlier_fraction if est.status != "lost" else 0.0
         est.covariance = winner.cov.copy()
