@@ -23,7 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import QUIET, command, parser, run_cached, runs_dir, write_table
+from common import QUIET, command, parser, run_cached, runs_dir, slug, write_table
 
 from lanebench.world.track import make_track
 
@@ -55,8 +55,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                     *(f"dataset.world.n_frames={frames}", f"dataset.world.start_s={start_s}"),
                 )
                 for method, chosen in METHODS.items():
-                    name = method.split(",")[0].split(" ")[0] + ("_cv" if "constant" in method else "")
-                    summary, table = run_cached((*data, *chosen, *STRICT, *QUIET), runs / f"{track}-{fps}-{start_s:g}-{name}")
+                    out = runs / f"{track}-{fps}-{start_s:g}-{slug(method)}"
+                    summary, table = run_cached((*data, *chosen, *STRICT, *QUIET), out)
                     rows.append(
                         {
                             "track": track,
