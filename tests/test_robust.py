@@ -470,8 +470,8 @@ def _bev_of(ground: np.ndarray, pose: np.ndarray, spec: BevSpec, cell: float) ->
 
 
 def test_the_floor_texture_measures_a_turn_the_lines_cannot() -> None:
-    """BevMotion with a search radius finds the heading change of a step from the texture alone (to half its
-    two-pixel candidate spacing, which is the yaw sigma of its step covariance), and the translation with it;
+    """BevMotion with a search radius finds the heading change of a step from the texture alone (to within its
+    full-resolution candidate spacing, the yaw sigma of its step covariance), and the translation with it;
     without the search a 3 degree turn is taken as none."""
     spec = BevSpec()
     rng = np.random.default_rng(0)
@@ -482,15 +482,26 @@ def test_the_floor_texture_measures_a_turn_the_lines_cannot() -> None:
     step = np.array([0.02, 0.004, np.radians(3.0)])
     before, after = _bev_of(ground, start, spec, cell), _bev_of(ground, compose_pose(start, step), spec, cell)
     found, peak = motion.step(before, after, 0.0, np.radians(10.0))
-    spacing = 2 * spec.resolution / motion.reach
-    assert abs(found[2] - step[2]) < 0.5 * spacing and np.hypot(*(found[:2] - step[:2])) < spec.resolution
+    spacing = motion.heading_spacing
+    assert abs(found[2] - step[2]) < spacing and np.hypot(*(found[:2] - step[:2])) < spec.resolution
     plain, plain_peak = motion.step(before, after, 0.0)
     assert plain[2] == 0.0 and plain_peak < peak
 
 
+def test_the_texture_step_covariance_turns_about_the_view_ahead() -> None:
+    """A narrow view ahead tells a turn from a sideways shift poorly: the step covariance correlates dy with dyaw
+    negatively (a turn about the view's centre, ahead of the vehicle), and its heading sigma is the search's spacing."""
+    spec = BevSpec()
+    motion = BevMotion(spec, np.ones(spec.shape, bool))
+    cov = motion.step_covariance
+    centre_x = 0.5 * (spec.x_min + spec.x_max)
+    assert cov[1, 2] == pytest.approx(-centre_x * cov[2, 2], rel=0.05)
+    assert np.sqrt(cov[2, 2]) == pytest.approx(motion.heading_spacing)
+
+
 def test_a_texture_step_gives_constant_velocity_its_twist_before_any_estimate() -> None:
     """Before any estimate has corrected the twist, the floor's measured step sets it (a start in a bend knows
-    its turn rate at once); once an estimate has, the texture is not asked again."""
+    its turn rate at once); once an estimate has, the texture is asked again only after a degenerate frame."""
     noise = MotionNoise(trans_per_m=0.1, rot_per_rad=0.1, rot_per_m=0.05, trans_per_s=0.1, rot_per_s=2.0, start_speed=1.0)
     model = MotionModel(Motion.CONSTANT_VELOCITY, MotionNoise(), noise)
     dt, step = 1 / 30, np.array([0.0167, 0.0, np.radians(0.84)])
@@ -503,4 +514,6 @@ def test_a_texture_step_gives_constant_velocity_its_twist_before_any_estimate() 
     spec = BevSpec()
     bev = np.zeros((*spec.shape, 3), np.uint8)
     frame = FrameInput(2, 2 * dt, SimpleNamespace(bev=bev), None)
-    assert model.texture_step(BevMotion(spec, np.ones(spec.shape, bool)), bev, frame) is None
+    motion = BevMotion(spec, np.ones(spec.shape, bool))
+    assert model.texture_step(motion, bev, frame) is None
+    assert model.texture_step(motion, bev, frame, degenerate=True) is not None

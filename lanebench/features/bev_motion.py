@@ -3,7 +3,8 @@
 Lane markings repeat (dashes every period), so a lane cloud alone cannot tell a car that moved 5 cm
 from one that moved a dash period more. The floor texture does not repeat: phase correlation of the
 high-passed, softly masked BEVs gives the translation once the heading change (which the lane lines
-do give) has been rotated out. Used to seed constant-velocity prediction before any motion is known.
+do give) has been rotated out. At constant velocity it measures the twist before any motion is known,
+and again after each frame whose markings left some direction of the pose to the prior (a single arc).
 """
 
 from __future__ import annotations
@@ -25,23 +26,27 @@ class BevMotion:
     texture_px: float = 4.0  # high-pass scale (BEV pixels): keeps texture, drops shading
     _weight: np.ndarray = field(init=False, repr=False)
     _window: np.ndarray = field(init=False, repr=False)
-    _recent: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, init=False, repr=False)
+    _coarse_window: np.ndarray = field(init=False, repr=False)
+    _recent: list[tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]] = field(default_factory=list, init=False, repr=False)
 
     def __post_init__(self) -> None:
         k = int(4 * self.texture_px) | 1
         inner = cv2.erode(self.roi.astype(np.float32), np.ones((k, k), np.uint8))
         self._weight = cv2.GaussianBlur(inner, (0, 0), self.texture_px)  # soft edges leave no static pattern
         self._window = cv2.createHanningWindow(self.roi.shape[::-1], cv2.CV_32F)
+        self._coarse_window = cv2.createHanningWindow(_half(self._weight).shape[::-1], cv2.CV_32F)
 
-    def _texture(self, bev_bgr: np.ndarray) -> np.ndarray:
-        """The high-passed, masked grey of a BEV; the last two are kept (each frame's is the next one's previous)."""
-        for image, texture in self._recent:
+    def _texture(self, bev_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The high-passed, masked grey of a BEV, and the same at half resolution (for the heading search); the last
+        two are kept (each frame's is the next one's previous)."""
+        for image, textures in self._recent:
             if image is bev_bgr:
-                return texture
+                return textures
         g = cv2.cvtColor(bev_bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
         texture = (g - cv2.GaussianBlur(g, (0, 0), self.texture_px)) * self._weight
-        self._recent = [*self._recent[-1:], (bev_bgr, texture)]
-        return texture
+        textures = (texture, _half(texture))
+        self._recent = [*self._recent[-1:], (bev_bgr, textures)]
+        return textures
 
     @property
     def reach(self) -> float:
@@ -50,10 +55,21 @@ class BevMotion:
 
     @property
     def step_covariance(self) -> np.ndarray:
-        """(3, 3) covariance of a searched step: two BEV pixels in translation (measured: ~0.7 px on the built-in
-        floors), and the heading change that moves the farthest ground by as much."""
+        """(3, 3) covariance of a searched step: two BEV pixels for the view's centre (measured: ~0.7 px on the
+        built-in floors), and the search's candidate spacing in heading (measured: 1.0-1.2 of it), about that centre:
+        a narrow view ahead tells a turn from a sideways shift of its centre poorly (errors of dy and dyaw correlate
+        -0.99 on the rectangle at 10 fps: a turn about a point 0.75 m ahead)."""
         sigma = 2.0 * self.spec.resolution
-        return np.diag([sigma**2, sigma**2, (sigma / self.reach) ** 2])
+        rows, cols = np.nonzero(self._weight > 0)
+        w = self._weight[rows, cols]
+        cx, cy = (self.spec.pixel_to_vehicle(cols, rows) * w[:, None]).sum(axis=0) / w.sum()
+        jac = np.array([[1.0, 0.0, cy], [0.0, 1.0, -cx], [0.0, 0.0, 1.0]])  # (centre shift, turn) -> origin step
+        return jac @ np.diag([sigma**2, sigma**2, self.heading_spacing**2]) @ jac.T
+
+    @property
+    def heading_spacing(self) -> float:
+        """Heading between the full-resolution search's candidates (radians): two BEV pixels at the view's far corner."""
+        return 2.0 * self.spec.resolution / self.reach
 
     @property
     def max_turn(self) -> float:
@@ -63,33 +79,52 @@ class BevMotion:
 
     def step(self, previous_bev: np.ndarray, bev: np.ndarray, dyaw: float, radius: float = 0.0) -> tuple[np.ndarray, float]:
         """((dx, dy, dyaw) of the vehicle in the previous frame, correlation peak 0..1). With `radius` > 0 the
-        heading change is searched too, within `radius` (at most `max_turn`) of `dyaw`: the texture's correlation
-        peaks sharply at the true rotation (0.86 against 0.4 half a degree away), where a single arc leaves the
-        lines' heading change free (a constant-velocity start in a trefoil bend took 2 degrees a frame wrong)."""
-        previous = self._texture(previous_bev)
-        texture = self._texture(bev)
+        heading change is searched too, within `radius` (at most `max_turn`) of `dyaw`, where a single arc leaves the
+        lines' heading change free (a constant-velocity start in a trefoil bend took 2 degrees a frame wrong). Measured
+        from the true poses: 0.34 degrees std per step on the trefoil at 30 fps, 0.42 on the rectangle at 10 fps."""
+        (previous, previous_half), (texture, texture_half) = self._texture(previous_bev), self._texture(bev)
         if radius <= 0.0:
             return self._correlate(previous, texture, dyaw)
-        # candidates two BEV pixels apart at the view's far corner (the peak is about four wide), then a parabola
-        delta = 2.0 * self.spec.resolution / self.reach
-        k = max(1, int(np.ceil(min(radius, self.max_turn) / delta)))
-        candidates = dyaw + delta * np.arange(-k, k + 1)
-        results = [self._correlate(previous, texture, float(a)) for a in candidates]
-        peaks = np.array([p for _, p in results])
-        j = int(np.argmax(peaks))
-        if 0 < j < len(peaks) - 1:
-            den = peaks[j - 1] - 2.0 * peaks[j] + peaks[j + 1]
-            if den < 0.0:
-                best = float(candidates[j] + 0.5 * delta * (peaks[j - 1] - peaks[j + 1]) / den)
-                return self._correlate(previous, texture, best)
-        return results[j]
+        # the peak over the heading is a plateau about three degrees wide (a turn trades against a sideways shift of
+        # the view's centre): a least-squares parabola through five candidates about the best, first at half
+        # resolution over the whole radius (candidates two of its pixels apart at the view's far corner), then at
+        # full resolution about that (two pixels apart); a fine floor texture fades at half resolution, so the
+        # second stage is needed
+        coarse = 2.0 * self.heading_spacing
+        k = max(2, int(np.ceil(min(radius, self.max_turn) / coarse)))
+        best = self._peak_heading(previous_half, texture_half, dyaw + coarse * np.arange(-k, k + 1), 2)
+        best = self._peak_heading(previous, texture, best + self.heading_spacing * np.arange(-2, 3), 1)
+        return self._correlate(previous, texture, best)
 
-    def _correlate(self, previous: np.ndarray, texture: np.ndarray, dyaw: float) -> tuple[np.ndarray, float]:
-        """The step at heading change `dyaw` between two textures (`_texture`), and its correlation peak."""
-        centre = self.spec.vehicle_to_pixel(np.zeros((1, 2)))[0]  # the vehicle origin, in BEV (col, row)
+    def _peak_heading(self, previous: np.ndarray, texture: np.ndarray, candidates: np.ndarray, shrink: int) -> float:
+        """The heading of the correlation's peak over `candidates` (evenly spaced; `shrink` as in `_correlate`)."""
+        peaks = np.array([self._correlate(previous, texture, float(a), shrink)[1] for a in candidates])
+        j = int(np.clip(np.argmax(peaks), 2, len(peaks) - 3))
+        return _vertex(candidates[j - 2 : j + 3], peaks[j - 2 : j + 3])
+
+    def _correlate(self, previous: np.ndarray, texture: np.ndarray, dyaw: float, shrink: int = 1) -> tuple[np.ndarray, float]:
+        """The step at heading change `dyaw` between two textures (`_texture`; `shrink` 2: the half-resolution
+        ones), and its correlation peak."""
+        centre = (self.spec.vehicle_to_pixel(np.zeros((1, 2)))[0] + 0.5) / shrink - 0.5  # vehicle origin (col, row)
         # the ground seen now is the old ground moved by the inverse step: rotate the heading change back out
         rot = cv2.getRotationMatrix2D((float(centre[0]), float(centre[1])), float(np.degrees(dyaw)), 1.0)
         now = cv2.warpAffine(texture, rot, texture.shape[1::-1], flags=cv2.INTER_LINEAR)
-        (sc, sr), peak = cv2.phaseCorrelate(previous, now, self._window)
-        res = self.spec.resolution
+        (sc, sr), peak = cv2.phaseCorrelate(previous, now, self._window if shrink == 1 else self._coarse_window)
+        res = self.spec.resolution * shrink
         return np.array([sr * res, sc * res, dyaw]), float(peak)
+
+
+def _half(image: np.ndarray) -> np.ndarray:
+    """`image` at half resolution (the mean of each 2 x 2 block), cropped to even sides: OpenCV's phase correlation
+    reports half a pixel of shift between two equal images of odd height."""
+    h, w = image.shape[0] // 4 * 4, image.shape[1] // 4 * 4
+    return cv2.resize(image[:h, :w], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+
+
+def _vertex(headings: np.ndarray, peaks: np.ndarray) -> float:
+    """Heading of the vertex of the least-squares parabola through the peaks (the best candidate's when it does not
+    bend down), kept within the candidates."""
+    a, b, _ = np.polyfit(headings - headings.mean(), peaks, 2)
+    if a >= 0.0:
+        return float(headings[np.argmax(peaks)])
+    return float(np.clip(headings.mean() - 0.5 * b / a, headings.min(), headings.max()))

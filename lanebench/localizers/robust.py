@@ -182,6 +182,7 @@ class RobustLocalizer:
         self._cov = np.diag([s.init_sigma_xy**2] * 2 + [np.radians(s.init_sigma_yaw_deg) ** 2])
         self.mount_filter.reset()
         self._first = True
+        self._degenerate = False  # the last frame left some direction of the pose to the prior
         self._last_t: float | None = None
         self._previous_bev: np.ndarray | None = None
         self.motion.reset()
@@ -243,7 +244,7 @@ class RobustLocalizer:
         if self._first:
             predicted, cov_pred = self._pose.copy(), self._cov.copy()
         else:
-            texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame)
+            texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame, self._degenerate)
             predicted, cov_pred = self.motion.predict(self._pose, self._cov, frame.timestamp, frame.odometry_step, texture)
             self._resolved = self.motion.resolve(frame.odometry_step is not None)
         self._first = False
@@ -293,6 +294,7 @@ class RobustLocalizer:
             degeneracy = self.field.weakest(pts, cls, best, lever)[0]
         cov = best.covariance[:3, :3]  # the mount was free in the fit: its uncertainty is in the pose's marginal
         status = self._health(best, cov, innovation, degeneracy)
+        self._degenerate = status == "degenerate"
         self._pose, self._cov = best.pose, cov
         weak = self._weak_pose_information()
         pinned = self.field.observable_mount(pts, cls, fits[0].state, weak) if seen is not None else None
