@@ -282,6 +282,7 @@ class ParticleFilter:
         self.motion.reset()
         self.mount_filter.reset()
         self._first = True
+        self._degenerate = False  # the last frame left some direction of the pose to the prior
         self._lost_run = 0  # consecutive frames whose mode lost its markings
         self._last_t: float | None = None
         self._previous_bev: np.ndarray | None = None
@@ -321,11 +322,12 @@ class ParticleFilter:
     # ------------------------------------------------------------------ the filter's steps
 
     def _predict(self, frame: FrameInput) -> None:
-        """Move every particle by the motion step plus its own noise draw. Constant velocity with no motion
-        seen yet measures its twist from the floor texture's motion between the BEVs (`MotionModel.texture_step`)."""
+        """Move every particle by the motion step plus its own noise draw. Constant velocity measures its twist
+        from the floor texture's motion between the BEVs (`MotionModel.texture_step`) with no motion seen yet
+        and after a degenerate frame, as the robust tracker does (the rectangle's lap at 10 fps: 90.9 -> 98.4 %)."""
         base = self._estimate if self._estimate is not None else np.zeros(3)  # the motion filter's last estimate
         has_odometry = frame.odometry_step is not None
-        texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame)
+        texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame, self._degenerate)
         predicted, cov_pred = self.motion.predict(base, self._estimate_cov, frame.timestamp, frame.odometry_step, texture)
         step = relative(base, predicted)
         moved, turn = composition_jacobians(base, step)
@@ -500,6 +502,7 @@ class ParticleFilter:
             status = "lost"
         else:
             status = "degenerate" if degeneracy > self.lanemap.stats.marking_width else "ok"
+        self._degenerate = status == "degenerate"
         if status != "searching" and self._first_fix is None:
             self._first_fix = frame.index
         self._observe(frame, pose, None if searching or fit is None else fit.covariance[:3, :3], searching)
