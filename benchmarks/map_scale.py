@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 import tifffile
 import yaml
+from report import load_average, publish, regenerate
 
 from lanebench.recording import load_map_info
 
@@ -203,11 +204,13 @@ def main() -> None:
     frame = {"ms_per_frame": "ms / frame", "cpu_ms_per_frame": "CPU ms / frame", "median_error_m": "median error m"}
     table = table.rename(columns={**names, **frame})
     text = table.to_markdown(index=False, floatfmt=".3g")
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    load = load_average()
     header = (
-        f"Regenerate: `python benchmarks/map_scale.py --frames {args.frames}"
-        + (f" --sides {' '.join(map(str, args.sides))} --format {args.format}" if args.format != "png" else "")
-        + (f" --out {args.out}`" if args.out else "`")
+        regenerate(
+            f"python benchmarks/map_scale.py --frames {args.frames}"
+            + (f" --sides {' '.join(map(str, args.sides))} --format {args.format}" if args.format != "png" else ""),
+            args.out,
+        )
         + f"\n\nDefault recording's map repeated to N x N px (first row: today's map), first {args.frames} frames,"
         " one subprocess per row (cold: empty map cache; 'cached': a second subprocess on the cache the first filled)."
         " Targets at 20000 x 20000: set-up < 60 s, peak < 4000 MB, ms / frame within 1.2x of today."
@@ -216,9 +219,7 @@ def main() -> None:
         " today's map in the same subprocess, frames interleaved ten by ten."
         f" Load average at the end: {load} (2 cores, shared with other jobs).\n\n"
     )
-    print(text)
-    if args.out:
-        args.out.write_text(header + text + "\n")
+    publish(text, header, args.out)
 
 
 if __name__ == "__main__":

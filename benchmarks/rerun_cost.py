@@ -12,12 +12,12 @@ part of run.rrd (map cloud and aerial image, logged once) is shown apart from th
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import tempfile
 from pathlib import Path
 
 import pandas as pd
+from report import load_average, publish, regenerate
 
 from lanebench.app import run
 from lanebench.config import compose
@@ -53,17 +53,14 @@ def main() -> None:
     for r in rows:
         r["fps vs off"] = r["fps"] / base
     table = pd.DataFrame(rows).to_markdown(index=False, floatfmt=".2f")
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    load = load_average()
     header = (
-        f"Regenerate: `python benchmarks/rerun_cost.py --frames {args.frames} --repeats {args.repeats}"
-        + (f" --out {args.out}`" if args.out else "`")
+        regenerate(f"python benchmarks/rerun_cost.py --frames {args.frames} --repeats {args.repeats}", args.out)
         + f"\n\nDefault recording (oval, 640x480, paper K = 9), first {args.frames} frames, median fps of {args.repeats} runs;"
         f" static part of run.rrd (map cloud + aerial image) {static / 1e6:.2f} MB, not in 'MB per 100 frames'."
         f" Load average at the end: {load} (2 cores, shared).\n\n"
     )
-    print(table)
-    if args.out:
-        args.out.write_text(header + table + "\n")
+    publish(table, header, args.out)
 
 
 if __name__ == "__main__":

@@ -469,6 +469,29 @@ def _bev_of(ground: np.ndarray, pose: np.ndarray, spec: BevSpec, cell: float) ->
     return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
 
 
+def test_remembered_map_answers_and_homographies_are_the_ones_computed_afresh() -> None:
+    """The registration remembers its last residual evaluations and the mount model its last homographies (a
+    fit's final state is evaluated several times over): what they return equals a fresh computation, a state
+    or an offset not seen before is computed, and a copy of the points is looked up anew."""
+    lanemap, world = straight_road()
+    reg = field(lanemap, estimate_mount=True)
+    pose = np.array([1.0, 0.0, 0.02])
+    pts = vehicle_cloud(world, pose)
+    cls = np.full(len(pts), LineClass.UNKNOWN, np.int8)
+    state = np.r_[pose, 0.01, -0.005]
+    first = reg.residuals(pts, cls, state)
+    again = reg.residuals(pts, cls, state.copy())
+    fresh = field(lanemap, estimate_mount=True).residuals(pts.copy(), cls, state)
+    for a, b, c in zip(first, again, fresh, strict=True):
+        assert np.array_equal(a, b) and np.array_equal(a, c)
+    moved = reg.residuals(pts, cls, state + np.r_[0.01, 0.0, 0.0, 0.0, 0.0])
+    assert not np.array_equal(moved[0], first[0])
+    model = reg.mount
+    offsets = [np.array([0.001 * k, -0.002 * k]) for k in range(20)]  # more than it keeps
+    for o in offsets + offsets[:3]:
+        assert np.array_equal(model.apply(pts, o), MountModel(model.camera).apply(pts, o))
+
+
 def test_the_floor_texture_measures_a_turn_the_lines_cannot() -> None:
     """BevMotion with a search radius finds the heading change of a step from the texture alone (to within its
     full-resolution candidate spacing, the yaw sigma of its step covariance), and the translation with it;

@@ -18,6 +18,7 @@ import numpy as np
 from lanebench.camera import _BODY_TO_OPTICAL, Camera
 
 _FD_RAD = 1e-4  # finite-difference step of the Jacobian (radians)
+RECENT_OFFSETS = 8  # homographies kept (a few registrations' worth of re-evaluated states)
 
 
 def _rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -40,6 +41,12 @@ class MountModel:
     def _nominal(self) -> np.ndarray:
         return self.camera.ground_homography()
 
+    @cached_property
+    def _recent(self) -> dict[tuple[float, float], np.ndarray]:
+        """`_scaled` of the last few offsets: a registration evaluates its final state several times over (the
+        cost, the weakest direction's curvature, the directions the frame pins)."""
+        return {}
+
     def homography(self, offset: np.ndarray) -> np.ndarray:
         """3x3 H taking nominal ground (x, y, 1) to the offset mount's ground (x, y, w)."""
         m = self.camera.mount
@@ -49,12 +56,22 @@ class MountModel:
         moved = self.camera.intrinsics.K @ np.column_stack([r[:, 0], r[:, 1], t])
         return np.linalg.solve(moved, self._nominal)
 
+    def _scaled(self, offset: np.ndarray) -> np.ndarray:
+        """S H S^-1: `homography` for points in and out carrying the extractor's scale (kept, `_recent`)."""
+        key = (float(offset[0]), float(offset[1]))
+        h = self._recent.get(key)
+        if h is None:
+            if len(self._recent) >= RECENT_OFFSETS:
+                del self._recent[next(iter(self._recent))]
+            sc = np.array([self.scale, self.scale, 1.0])
+            h = self._recent[key] = self.homography(offset) * sc[:, None] / sc[None, :]
+        return h
+
     def apply(self, pts: np.ndarray, offset: np.ndarray) -> np.ndarray:
         """Nx2 points (vehicle metres, scaled) re-projected with the mount offset by (pitch, roll) radians."""
         if len(pts) == 0 or not np.any(offset):
             return np.asarray(pts, dtype=np.float64)
-        sc = np.array([self.scale, self.scale, 1.0])
-        h = self.homography(offset) * sc[:, None] / sc[None, :]  # S H S^-1: points in and out carry the scale
+        h = self._scaled(offset)
         hom = np.asarray(pts, dtype=np.float64) @ h[:, :2].T + h[:, 2]
         return hom[:, :2] / hom[:, 2:3]
 

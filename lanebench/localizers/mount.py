@@ -12,7 +12,6 @@ estimate before the method's own registration.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,14 +63,14 @@ class MountFilter:
     def reset(self) -> None:
         self.mean = np.zeros(2)
         self.var = np.full(2, self.sigma**2)
-        self._readings: deque[tuple[float, np.ndarray]] = deque()  # (time, reading): nan where not pinned
+        self._times = np.zeros(0)  # the readings' times (seconds of frames) ...
+        self._readings = np.zeros((0, 2))  # ... and (pitch, roll) readings: nan where not pinned
         self._time = 0.0
         self._dt = 0.0
 
     def _scales(self) -> tuple[np.ndarray, np.ndarray]:
         """(spread, walk) measured from the horizon's readings (one pass over them)."""
-        t = np.array([t for t, _ in self._readings])
-        z = np.array([z for _, z in self._readings]).reshape(-1, 2)
+        t, z = self._times, self._readings
         sample_s = float(np.mean(np.diff(t))) if len(t) > 1 else 0.0  # mean seconds between the readings' frames
         spread = _measured_scale(self.sigma, self.prior_s, z, sample_s)
         walk = _measured_scale(self.rate, self.prior_s, np.diff(z, axis=0) / np.diff(t)[:, None], sample_s)
@@ -90,8 +89,7 @@ class MountFilter:
     @property
     def measured(self) -> np.ndarray:
         """(2,) bool: the axes with a reading of their own within the horizon (their spread is measured, not guessed)."""
-        z = np.array([z for _, z in self._readings]).reshape(-1, 2)
-        return np.isfinite(z).any(axis=0)
+        return np.isfinite(self._readings).any(axis=0)
 
     def freed(self, pinned: ObservableMount) -> ObservableMount:
         """The mount directions a registration frees under this filter's prior: those the frame pins by itself
@@ -166,7 +164,8 @@ class MountFilter:
         ok = (info > 0) & (pinned > 0.5)
         r = 1.0 / np.where(ok, info, 1.0)
         z = r * (fit.mount / np.maximum(post_var, 1e-300) - prior_mean / prior_var)
-        self._readings.append((self._time, np.where(ok, z, np.nan)))
+        self._times = np.append(self._times, self._time)
+        self._readings = np.vstack([self._readings, np.where(ok, z, np.nan)])
         self._forget()
 
     def _forget(self) -> None:
@@ -175,11 +174,11 @@ class MountFilter:
         wobble: timed from now, a minute of frames pinning only the roll (Duckietown's single oblique line)
         had aged the pitch's readings out, the pitch prior fell back to its 2 degree / 10 degree-per-second
         first guess, and the pitch ran to 5 degrees with the heading 4 degrees off."""
-        t = np.array([t for t, _ in self._readings])
-        z = np.array([z for _, z in self._readings])
+        t, z = self._times, self._readings
         newest = np.array([t[np.isfinite(c)].max() if np.isfinite(c).any() else -np.inf for c in z.T])
         z = np.where(t[:, None] < newest - self.horizon_s, np.nan, z)
-        self._readings = deque((tk, zk) for tk, zk in zip(t, z, strict=True) if np.isfinite(zk).any())
+        kept = np.isfinite(z).any(axis=1)
+        self._times, self._readings = t[kept], z[kept]
 
 
 @dataclass

@@ -14,7 +14,7 @@ degeneracy analysis (Censi; Zhang et al. 2016).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
@@ -130,6 +130,9 @@ def _diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return d
 
 
+RECENT_STATES = 8  # residual evaluations remembered (`FieldRegistration._recent`)
+
+
 @dataclass
 class FieldRegistration:
     """Registers lane clouds on one LaneMap; `estimate_mount` frees the pitch and roll offsets."""
@@ -138,6 +141,9 @@ class FieldRegistration:
     mount: MountModel
     settings: FieldSettings
     estimate_mount: bool = True
+    # the map's answers for the last few (points, classes, state): a fit's final state is evaluated again by its
+    # weakest direction's curvature and by the test of which mount directions the frame pins
+    _recent: list[tuple[np.ndarray, np.ndarray, np.ndarray, tuple]] = field(default_factory=list, init=False, repr=False)
 
     def _sigmas(self) -> list[float]:
         """Cauchy scales of the iterations: from half the gate down to sigma (graduated, so that a start a
@@ -162,17 +168,22 @@ class FieldRegistration:
         """(signed distance e, inlier mask, (N, 5) de/dstate) at `state`; the mount columns need the
         points' (N, 2, 2) derivative by pitch and roll (`mount_jacobian`), else they stay 0. `ground`:
         the points already re-projected with `state`'s mount (a fit with the mount fixed reuses them)."""
-        g = self.mount.apply(points, state[3:]) if ground is None else ground
         jm = mount_jacobian
         c, s = np.cos(state[2]), np.sin(state[2])
-        p = np.column_stack([c * g[:, 0] - s * g[:, 1] + state[0], s * g[:, 0] + c * g[:, 1] + state[1]])
-        q, normal, inside = self.lanemap.nearest(p, classes)
-        r = p - q
-        d = np.hypot(r[:, 0], r[:, 1])
-        beside = d <= 0.5 * self.lanemap.stats.marking_width  # on the paint: the line's own normal
-        direction = np.where(beside[:, None], normal, r / np.maximum(d, 1e-12)[:, None])
-        e = np.einsum("ni,ni->n", direction, r)
-        inlier = inside & (d < self.settings.gate)
+        seen = next((v for pts, cls, st, v in self._recent if pts is points and cls is classes and (st == state).all()), None)
+        if seen is None:
+            g = self.mount.apply(points, state[3:]) if ground is None else ground
+            p = np.column_stack([c * g[:, 0] - s * g[:, 1] + state[0], s * g[:, 0] + c * g[:, 1] + state[1]])
+            q, normal, inside = self.lanemap.nearest(p, classes)
+            r = p - q
+            d = np.hypot(r[:, 0], r[:, 1])
+            beside = d <= 0.5 * self.lanemap.stats.marking_width  # on the paint: the line's own normal
+            direction = np.where(beside[:, None], normal, r / np.maximum(d, 1e-12)[:, None])
+            e = np.einsum("ni,ni->n", direction, r)
+            inlier = inside & (d < self.settings.gate)
+            seen = (g, direction, e, inlier)
+            self._recent = [*self._recent[-(RECENT_STATES - 1) :], (points, classes, state.copy(), seen)]
+        g, direction, e, inlier = seen
         if not jacobian:
             return e, inlier, None
         jac = np.zeros((len(points), 5))
