@@ -293,6 +293,7 @@ class ParticleFilter:
         self._first_fix: int | None = None
         self._estimate: np.ndarray | None = None
         self._estimate_cov = np.zeros((3, 3))  # what the motion filter is told of the estimate's spread
+        self._predicted_cov: np.ndarray | None = None  # the motion model's covariance of this frame's prediction
         if pose is None:
             particles = self.uniform()
             self._set(particles, np.zeros(len(particles), bool), self.gate)
@@ -329,6 +330,7 @@ class ParticleFilter:
         has_odometry = frame.odometry_step is not None
         texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame, self._degenerate)
         predicted, cov_pred = self.motion.predict(base, self._estimate_cov, frame.timestamp, frame.odometry_step, texture)
+        self._predicted_cov = cov_pred
         step = relative(base, predicted)
         moved, turn = composition_jacobians(base, step)
         # the particles carry the estimate's own spread: they move by the step's (in the vehicle frame they move in)
@@ -536,13 +538,18 @@ class ParticleFilter:
         return Estimate(frame.index, pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
     def _refine(self, pts: np.ndarray, cls: np.ndarray, prior_mode: Mode, lever: float, dt: float) -> tuple[FieldFit, float]:
-        """(field registration from the dominant mode's predicted particles (their mean and covariance as the
-        prior), the std of its weakest direction): with the camera's pitch and roll free under the mount
-        filter's prior and the markings' flat direction moved by the mode's prior alone (the robust tracker's)."""
+        """(field registration from the dominant mode's predicted particles, the std of its weakest direction): with
+        the camera's pitch and roll free under the mount filter's prior and the markings' flat direction moved by the
+        prior alone (the robust tracker's). The prior is the mode's mean with the motion model's covariance of the
+        prediction (the mode's own spread before any prediction): resampled to a few distinct particles (an
+        effective sample size of 3-8 of 100-170 in a trefoil bend at 10 fps), the mode's spread let the refinement
+        slide along a single arc, 6 degrees of heading within ten frames (93.9 % of that lap within 5 cm / 2 degrees
+        without odometry, 96.6 % with the motion model's; with odometry 98.0 -> 100 %)."""
         res = self.lanemap.info.resolution
         floor = np.diag([res**2, res**2, (res / lever) ** 2])  # the map cannot resolve finer
         mean_m, var_m = self.mount_filter.prior(dt)
-        prior = Prior.of(np.r_[prior_mode.mean, mean_m], np.linalg.inv(prior_mode.covariance + floor), var_m)
+        spread = prior_mode.covariance if self._predicted_cov is None else self._predicted_cov
+        prior = Prior.of(np.r_[prior_mode.mean, mean_m], np.linalg.inv(spread + floor), var_m)
         if not self.field.estimate_mount:
             fit, degeneracy, _ = self.field.fit_remapped(pts, cls, prior.mean, prior, lever, remap=False, free_mount=False)
             return fit, degeneracy
