@@ -25,6 +25,7 @@ from lanebench.lanemap import LaneMap, LineClass, _split_short_long
 from lanebench.localizers import FrameInput
 from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, TextureStep, propagate, step_covariance
 from lanebench.pipeline import build_pipeline
+from lanebench.recent import Recent
 from lanebench.recording import MapInfo
 from lanebench.registration.field import FieldRegistration, FieldSettings, Prior
 
@@ -467,6 +468,22 @@ def _bev_of(ground: np.ndarray, pose: np.ndarray, spec: BevSpec, cell: float) ->
     gy = (world[:, 1] / cell + ground.shape[0] / 2).reshape(spec.shape).astype(np.float32)
     grey = cv2.remap(ground, gx, gy, cv2.INTER_LINEAR)
     return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+
+
+def test_recent_keeps_the_newest_size_results_and_forgets_the_oldest() -> None:
+    """`Recent` answers for every kept key, up to `size` of them, forgets the oldest first, and matches by the
+    caller's test (an array by identity, not by its contents)."""
+    recent: Recent[int, str] = Recent(5)
+    for k in range(4):
+        recent.keep(k, str(k))
+    assert [recent.find(lambda key, k=k: key == k) for k in range(4)] == ["0", "1", "2", "3"]  # partly filled: all kept
+    for k in range(4, 7):
+        recent.keep(k, str(k))
+    assert [recent.find(lambda key, k=k: key == k) for k in range(7)] == [None, None, "2", "3", "4", "5", "6"]
+    a = np.zeros(3)
+    arrays: Recent[np.ndarray, int] = Recent(2)
+    arrays.keep(a, 1)
+    assert arrays.find(lambda key: key is a) == 1 and arrays.find(lambda key: key is a.copy()) is None
 
 
 def test_remembered_map_answers_and_homographies_are_the_ones_computed_afresh() -> None:

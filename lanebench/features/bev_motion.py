@@ -10,11 +10,13 @@ and again after each frame whose markings left some direction of the pose to the
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
 
 from lanebench.camera import BevSpec
+from lanebench.recent import Recent
 
 
 @dataclass
@@ -27,7 +29,7 @@ class BevMotion:
     _weight: np.ndarray = field(init=False, repr=False)
     _window: np.ndarray = field(init=False, repr=False)
     _coarse_window: np.ndarray = field(init=False, repr=False)
-    _recent: list[tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]] = field(default_factory=list, init=False, repr=False)
+    _recent: Recent[np.ndarray, tuple[np.ndarray, np.ndarray]] = field(default_factory=lambda: Recent(2), init=False, repr=False)
 
     def __post_init__(self) -> None:
         k = int(4 * self.texture_px) | 1
@@ -39,26 +41,25 @@ class BevMotion:
     def _texture(self, bev_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The high-passed, masked grey of a BEV, and the same at half resolution (for the heading search); the last
         two are kept (each frame's is the next one's previous)."""
-        for image, textures in self._recent:
-            if image is bev_bgr:
-                return textures
+        textures = self._recent.find(lambda image: image is bev_bgr)
+        if textures is not None:
+            return textures
         g = cv2.cvtColor(bev_bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
         texture = (g - cv2.GaussianBlur(g, (0, 0), self.texture_px)) * self._weight
-        textures = (texture, _half(texture))
-        self._recent = [*self._recent[-1:], (bev_bgr, textures)]
-        return textures
+        return self._recent.keep(bev_bgr, (texture, _half(texture)))
 
     @property
     def reach(self) -> float:
         """Distance from the vehicle origin to the BEV's farthest corner (metres)."""
         return float(np.hypot(self.spec.x_max, max(abs(self.spec.y_min), abs(self.spec.y_max))))
 
-    @property
+    @cached_property
     def step_covariance(self) -> np.ndarray:
         """(3, 3) covariance of a searched step: two BEV pixels for the view's centre (measured: ~0.7 px on the
         built-in floors), and the search's candidate spacing in heading (measured: 1.0-1.2 of it), about that centre:
         a narrow view ahead tells a turn from a sideways shift of its centre poorly (errors of dy and dyaw correlate
-        -0.99 on the rectangle at 10 fps: a turn about a point 0.75 m ahead)."""
+        -0.99 on the rectangle at 10 fps: a turn about a point 0.75 m ahead). Computed once: the view's centre is
+        a weighted mean over the whole BEV (2.6 ms)."""
         sigma = 2.0 * self.spec.resolution
         rows, cols = np.nonzero(self._weight > 0)
         w = self._weight[rows, cols]

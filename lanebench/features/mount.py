@@ -16,6 +16,7 @@ from functools import cached_property
 import numpy as np
 
 from lanebench.camera import _BODY_TO_OPTICAL, Camera
+from lanebench.recent import Recent
 
 _FD_RAD = 1e-4  # finite-difference step of the Jacobian (radians)
 RECENT_OFFSETS = 8  # homographies kept (a few registrations' worth of re-evaluated states)
@@ -42,10 +43,10 @@ class MountModel:
         return self.camera.ground_homography()
 
     @cached_property
-    def _recent(self) -> dict[tuple[float, float], np.ndarray]:
+    def _recent(self) -> Recent[tuple[float, float], np.ndarray]:
         """`_scaled` of the last few offsets: a registration evaluates its final state several times over (the
         cost, the weakest direction's curvature, the directions the frame pins)."""
-        return {}
+        return Recent(RECENT_OFFSETS)
 
     def homography(self, offset: np.ndarray) -> np.ndarray:
         """3x3 H taking nominal ground (x, y, 1) to the offset mount's ground (x, y, w)."""
@@ -59,12 +60,10 @@ class MountModel:
     def _scaled(self, offset: np.ndarray) -> np.ndarray:
         """S H S^-1: `homography` for points in and out carrying the extractor's scale (kept, `_recent`)."""
         key = (float(offset[0]), float(offset[1]))
-        h = self._recent.get(key)
+        h = self._recent.find(lambda k: k == key)
         if h is None:
-            if len(self._recent) >= RECENT_OFFSETS:
-                del self._recent[next(iter(self._recent))]
             sc = np.array([self.scale, self.scale, 1.0])
-            h = self._recent[key] = self.homography(offset) * sc[:, None] / sc[None, :]
+            h = self._recent.keep(key, self.homography(offset) * sc[:, None] / sc[None, :])
         return h
 
     def apply(self, pts: np.ndarray, offset: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ import scipy.linalg
 from lanebench.features.mount import MountModel
 from lanebench.geometry import wrap_angle
 from lanebench.lanemap import LaneMap
+from lanebench.recent import Recent
 
 
 @dataclass(frozen=True)
@@ -143,7 +144,9 @@ class FieldRegistration:
     estimate_mount: bool = True
     # the map's answers for the last few (points, classes, state): a fit's final state is evaluated again by its
     # weakest direction's curvature and by the test of which mount directions the frame pins
-    _recent: list[tuple[np.ndarray, np.ndarray, np.ndarray, tuple]] = field(default_factory=list, init=False, repr=False)
+    _recent: Recent[tuple[np.ndarray, np.ndarray, np.ndarray], tuple] = field(
+        default_factory=lambda: Recent(RECENT_STATES), init=False, repr=False
+    )
 
     def _sigmas(self) -> list[float]:
         """Cauchy scales of the iterations: from half the gate down to sigma (graduated, so that a start a
@@ -170,7 +173,7 @@ class FieldRegistration:
         the points already re-projected with `state`'s mount (a fit with the mount fixed reuses them)."""
         jm = mount_jacobian
         c, s = np.cos(state[2]), np.sin(state[2])
-        seen = next((v for pts, cls, st, v in self._recent if pts is points and cls is classes and (st == state).all()), None)
+        seen = self._recent.find(lambda k: k[0] is points and k[1] is classes and bool((k[2] == state).all()))
         if seen is None:
             g = self.mount.apply(points, state[3:]) if ground is None else ground
             p = np.column_stack([c * g[:, 0] - s * g[:, 1] + state[0], s * g[:, 0] + c * g[:, 1] + state[1]])
@@ -181,8 +184,7 @@ class FieldRegistration:
             direction = np.where(beside[:, None], normal, r / np.maximum(d, 1e-12)[:, None])
             e = np.einsum("ni,ni->n", direction, r)
             inlier = inside & (d < self.settings.gate)
-            seen = (g, direction, e, inlier)
-            self._recent = [*self._recent[-(RECENT_STATES - 1) :], (points, classes, state.copy(), seen)]
+            seen = self._recent.keep((points, classes, state.copy()), (g, direction, e, inlier))
         g, direction, e, inlier = seen
         if not jacobian:
             return e, inlier, None
