@@ -107,6 +107,18 @@ class NearestTable:
         return self.candidates.take(self.first.take(slot) + rank)
 
 
+ClassGroups = list[tuple[int, np.ndarray]]
+
+
+def class_groups(cls: np.ndarray | LineClass, n: int) -> ClassGroups:
+    """(class code, indices of the points of that code) of each code among `n` points' codes (one code: all)."""
+    codes = np.broadcast_to(np.asarray(cls, dtype=np.int8), (n,))
+    present = np.flatnonzero(np.bincount(codes.astype(np.intp))).tolist()  # small codes >= 0: counted, not sorted
+    if len(present) == 1:
+        return [(present[0], np.arange(n))]
+    return [(c, np.flatnonzero(codes == c)) for c in present]
+
+
 DASH_PATTERN = 4  # whole components of one length (within DASH_SPREAD of each other) that make a dash pattern
 DASH_SPREAD = 1.25
 
@@ -581,11 +593,14 @@ class LaneMap:
         unknown_regions = UnknownRegions(unknown, info) if unknown is not None else None
         return cls(info, classes, stats, tables, band, unknown_regions, kept_yellow if kept_yellow.any() else None)
 
-    def nearest(self, pts: np.ndarray, cls: np.ndarray | LineClass) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def nearest(
+        self, pts: np.ndarray, cls: np.ndarray | LineClass, groups: ClassGroups | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(nearest marking world point Nx2, its line normal Nx2, inside-map mask) of Nx2 world points,
         each matched only within its class (UNKNOWN: against every marking; a `with_colour` code: only markings of
         that colour too); a point beyond `band` of every marking of its class is outside. Next to an open end the
-        nearest point is the foot on the line's tangent (point-to-line: the marking may go on unseen)."""
+        nearest point is the foot on the line's tangent (point-to-line: the marking may go on unseen).
+        `groups`: class_groups(cls), when the caller asks for the same classes again and again."""
         info = self.info
         u = np.floor((pts[:, 0] - info.origin[0]) / info.resolution).astype(np.int64)
         v = np.floor(info.height - (pts[:, 1] - info.origin[1]) / info.resolution).astype(np.int64)
@@ -593,12 +608,8 @@ class LaneMap:
         u, v = np.where(inside, u, 0), np.where(inside, v, 0)
         q = np.zeros((len(pts), 2))
         n = np.zeros((len(pts), 2))
-        codes = np.broadcast_to(np.asarray(cls, dtype=np.int8), (len(pts),))
-        present = np.flatnonzero(np.bincount(codes.astype(np.intp))).tolist()  # small codes >= 0: counted, not sorted
-        everywhere = np.arange(len(pts))
-        for c in present:
+        for c, sel in class_groups(cls, len(pts)) if groups is None else groups:
             t = self.tables[c]
-            sel = everywhere if len(present) == 1 else np.flatnonzero(codes == c)
             lab = t.labels(v[sel], u[sel])
             inside[sel] &= lab > 0
             q[sel] = t.world[lab]

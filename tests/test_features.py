@@ -12,8 +12,16 @@ import pytest
 
 from lanebench.camera import BevSpec, BirdsEyeView, Camera
 from lanebench.features.aerial import AerialSettings, blinding_floor, extract_aerial
-from lanebench.features.onboard import OnboardExtractor, lane_spacing
-from lanebench.features.segment import WhiteSegmentation, marking_masks, voxel_downsample
+from lanebench.features.line_classes import classify_pixels, edge_band
+from lanebench.features.onboard import OnboardExtractor, OnboardSettings, PolyFitSettings, lane_spacing
+from lanebench.features.segment import (
+    WhiteSegmentation,
+    disc_filter,
+    marking_masks,
+    remove_small_clusters,
+    voxel_downsample,
+    without_small_blobs,
+)
 from lanebench.geometry import transform_points
 from lanebench.recording import MapInfo, load_recording
 from lanebench.registration.nearest import KdTree
@@ -165,3 +173,30 @@ def test_a_glow_too_bright_for_paint_to_pass_is_unknown_not_empty() -> None:
     assert feats.unknown.mask[missed].all()  # and wherever it does, the map says it cannot tell
     assert not before.unknown.mask[line & (before.mask == 0)].all()  # the saturated level alone left a silent gap
     assert (feats.mask[line & (np.abs(rows - 200) > 170)] > 0).mean() > 0.95  # away from the glow the line is paint
+
+
+@pytest.mark.parametrize("k", [3, 9, 25, 37])
+def test_disc_filter_equals_opencvs_elliptic_kernel(k: int) -> None:
+    """The union of rectangles erodes and dilates exactly as OpenCV's k x k ellipse, borders included."""
+    rng = np.random.default_rng(k)
+    image = cv2.GaussianBlur(rng.integers(0, 256, (61, 83), dtype=np.uint8), (3, 3), 0)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    assert np.array_equal(disc_filter(image, k, dilate=False), cv2.erode(image, disc))
+    assert np.array_equal(disc_filter(image, k, dilate=True), cv2.dilate(image, disc))
+
+
+def test_blobs_of_the_extraction_classify_as_a_fresh_labelling(synthetic_recording: Path) -> None:
+    """The extractor's blob labels (kept from dropping small clusters) give the same solid / dashed classes as
+    labelling the final mask again (every blob kept, as the robust tracker extracts), and the same mask as
+    remove_small_clusters."""
+    rec = load_recording(synthetic_recording)
+    ex = OnboardExtractor(BirdsEyeView(rec.camera, BevSpec()), OnboardSettings(polyfit=PolyFitSettings(enabled=False)))
+    edge = edge_band(ex.roi)
+    for i in FRAMES:
+        f = ex.extract(rec.image(i))
+        assert f.blobs is not None
+        fresh = classify_pixels(f.mask, edge, ex.bev.spec.resolution, 0.1)
+        assert np.array_equal(classify_pixels(f.mask, edge, ex.bev.spec.resolution, 0.1, f.blobs), fresh)
+        assert len(np.unique(fresh)) > 1  # both short and long blobs in view: the test can tell
+    noise = (np.random.default_rng(0).random((40, 50)) > 0.6).astype(np.uint8) * 255
+    assert np.array_equal(without_small_blobs(noise, 5)[0], remove_small_clusters(noise, 5))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from lanebench.features.segment import component_shapes
+from lanebench.features.segment import Blobs, component_shapes
 from lanebench.lanemap import LineClass
 
 
@@ -22,12 +22,14 @@ def edge_band(valid: np.ndarray, width_px: int = 2) -> np.ndarray:
     return valid & (inner == 0)
 
 
-def classify_pixels(mask: np.ndarray, edge: np.ndarray, resolution: float, dash_length: float | None) -> np.ndarray:
-    """LineClass of every marking pixel of a 0/255 BEV mask, in np.nonzero(mask) order."""
+def classify_pixels(
+    mask: np.ndarray, edge: np.ndarray, resolution: float, dash_length: float | None, blobs: Blobs | None = None
+) -> np.ndarray:
+    """LineClass of every marking pixel of a 0/255 BEV mask, in np.nonzero(mask) order (`blobs`: the mask's, if known)."""
     rows, cols = np.nonzero(mask)
     if dash_length is None or len(rows) == 0:  # a map without dashes: every marking is one class
         return np.full(len(rows), LineClass.UNKNOWN, np.int8)
-    labels, _, perimeter = component_shapes(mask)
+    labels, _, perimeter = component_shapes(mask, blobs)
     length = perimeter / 2.0 * resolution
     n = len(length)
     touches = np.bincount(labels[edge & (mask > 0)], minlength=n) > 0

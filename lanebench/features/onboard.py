@@ -14,11 +14,12 @@ import numpy as np
 from lanebench.camera import BirdsEyeView
 from lanebench.errors import require
 from lanebench.features.segment import (
+    Blobs,
     WhiteSegmentation,
     grid_downsample,
     marking_masks,
-    remove_small_clusters,
     remove_wide_strokes,
+    without_small_blobs,
 )
 from lanebench.lanemap import Colour, check_colours
 
@@ -77,6 +78,7 @@ class OnboardFeatures:
     time_bev_s: float
     time_extract_s: float
     colours: np.ndarray | None = None  # per point Colour (int8); None: white markings only were extracted
+    blobs: Blobs | None = None  # the final mask's blobs (None: not labelled, the lane fits cut some)
 
 
 def _peaks(hist: np.ndarray, min_sep: int, min_count: float, max_n: int) -> list[int]:
@@ -178,7 +180,7 @@ class OnboardExtractor:
         if yellow is not None:
             mask = cv2.bitwise_or(mask, yellow)
         mask = remove_wide_strokes(mask, s.segmentation.max_line_width / res)
-        mask = remove_small_clusters(mask, int(s.segmentation.min_cluster_area / res**2))
+        mask, blobs = without_small_blobs(mask, int(s.segmentation.min_cluster_area / res**2))
         rr, cc = np.nonzero(mask)
         xy = self._xy[rr, cc]
         colours = None if yellow is None else np.where(yellow[rr, cc] > 0, Colour.YELLOW, Colour.WHITE).astype(np.int8)
@@ -187,14 +189,14 @@ class OnboardExtractor:
             spec = self.bev.spec
             fits = fit_lane_lines(xy[:, 0], xy[:, 1], (spec.x_min, spec.x_max), s.polyfit, res)
             if fits:
-                _, blobs = cv2.connectedComponents(mask, connectivity=8)
-                keep = keep_components(blobs[rr, cc], keep_near_fits(xy[:, 0], xy[:, 1], fits, s.polyfit.band))
+                keep = keep_components(blobs.labels[rr, cc], keep_near_fits(xy[:, 0], xy[:, 1], fits, s.polyfit.band))
                 mask[rr[~keep], cc[~keep]] = 0
+                blobs = blobs if keep.all() else None
                 xy = xy[keep]
                 colours = None if colours is None else colours[keep]
         pts, labels = grid_downsample(xy, np.zeros(len(xy), np.int8) if colours is None else colours, s.voxel)
         t2 = time.perf_counter()
-        return OnboardFeatures(bev, mask, fits, pts * s.scale, t1 - t0, t2 - t1, None if colours is None else labels)
+        return OnboardFeatures(bev, mask, fits, pts * s.scale, t1 - t0, t2 - t1, None if colours is None else labels, blobs)
 
 
 def lane_spacing(fits: list[LaneFit], x: float) -> float | None:

@@ -14,6 +14,7 @@ dark, noisy floor (Duckietown's foam tiles) does not pass its own noise as paint
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -51,17 +52,40 @@ def brightness_and_saturation(bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cv2.max(cv2.max(b, g), r), cv2.min(cv2.min(b, g), r)
 
 
+@lru_cache(maxsize=8)
+def disc_rectangles(k: int) -> tuple[np.ndarray, ...]:
+    """Rectangular kernels whose union is OpenCV's k x k elliptic disc, one per distinct row width (the rows at
+    least that wide are contiguous): an erosion or dilation by the disc is the min or max of those by the
+    rectangles, exactly, and OpenCV's separable rectangle filters make the eight of a 25 px disc cheaper than
+    its 490-point kernel."""
+    widths = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)).sum(axis=1)
+    rects = []
+    for w in np.unique(widths):
+        rows = np.flatnonzero(widths >= w)
+        rects.append(cv2.getStructuringElement(cv2.MORPH_RECT, (int(w), int(rows[-1] - rows[0] + 1))))
+    return tuple(rects)
+
+
+def disc_filter(image: np.ndarray, k: int, dilate: bool) -> np.ndarray:
+    """Erosion (dilate False) or dilation of `image` by the k x k elliptic disc, OpenCV's borders (ignored)."""
+    op, pick = (cv2.dilate, cv2.max) if dilate else (cv2.erode, cv2.min)
+    rects = disc_rectangles(k)
+    out = op(image, rects[0])
+    for r in rects[1:]:
+        pick(out, op(image, r), dst=out)
+    return out
+
+
 def local_background(value: np.ndarray, resolution: float, max_line_width: float, valid: np.ndarray | None = None) -> np.ndarray:
     """Brightness with every stroke thinner than 2 x max_line_width opened away, measured on `valid` pixels only
     (None: all): outside them (a BEV's unseen ground, black) the opening would take the dark fill for the floor
     where no disc fits inside the view (the apex of a BEV's view), and call the whole floor there bright."""
     k = max(3, round(2 * max_line_width / resolution) | 1)
-    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     if valid is None or valid.all():
-        return cv2.morphologyEx(value, cv2.MORPH_OPEN, disc)
-    eroded = cv2.erode(np.where(valid, value, 255).astype(np.uint8), disc)  # the darkest valid pixel within the disc
+        return disc_filter(disc_filter(value, k, dilate=False), k, dilate=True)
+    eroded = disc_filter(np.where(valid, value, 255).astype(np.uint8), k, dilate=False)  # the darkest valid pixel within the disc
     eroded[~valid] = 0  # only discs centred in the view count: one mostly outside it could sit on a line's end alone
-    return cv2.dilate(eroded, disc)
+    return disc_filter(eroded, k, dilate=True)
 
 
 def white_marking_mask(
@@ -95,14 +119,34 @@ def marking_masks(
     return white, is_yellow.astype(np.uint8) * 255, background
 
 
+@dataclass(frozen=True)
+class Blobs:
+    """The 8-connected blobs of a 0/255 mask: a label per pixel (0 = background) and the pixel area per label."""
+
+    labels: np.ndarray
+    area: np.ndarray
+
+    @classmethod
+    def of(cls, mask: np.ndarray) -> Blobs:
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        return cls(labels, stats[:, cv2.CC_STAT_AREA].astype(np.float64))
+
+
 def remove_small_clusters(mask: np.ndarray, min_area_px: int) -> np.ndarray:
     """Drop 8-connected blobs smaller than min_area_px pixels."""
     if min_area_px <= 1:
         return mask
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    keep = np.zeros(n, bool)
-    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_area_px
-    return np.where(keep, 255, 0).astype(np.uint8)[labels]  # one uint8 gather per pixel
+    return without_small_blobs(mask, min_area_px)[0]
+
+
+def without_small_blobs(mask: np.ndarray, min_area_px: int) -> tuple[np.ndarray, Blobs]:
+    """(mask without the blobs smaller than min_area_px pixels, the blobs of that mask): the one labelling serves
+    the solid / dashed classes later (a dropped blob becomes background, the others keep their labels)."""
+    found = Blobs.of(mask)
+    keep = found.area >= min_area_px
+    keep[0] = False
+    labels = np.where(keep, np.arange(len(keep)), 0).astype(np.int32)[found.labels]  # one gather per pixel
+    return cv2.compare(labels, 0, cv2.CMP_GT), Blobs(labels, np.where(keep, found.area, 0.0))
 
 
 def wide_strokes(mask: np.ndarray, max_width_px: float) -> np.ndarray:
@@ -127,19 +171,20 @@ def voxel_downsample(pts: np.ndarray, voxel: float) -> np.ndarray:
     return grid_downsample(pts, np.zeros(len(pts)), voxel)[0]
 
 
-def component_shapes(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(labels, area px, perimeter px: outer and hole boundaries) of the 8-connected blobs of a 0/255 mask (index 0 = background).
+def component_shapes(mask: np.ndarray, blobs: Blobs | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(labels, area px, perimeter px: outer and hole boundaries) of the 8-connected blobs of a 0/255 mask (index 0 =
+    background); `blobs`: the mask's blobs when already labelled (without_small_blobs).
 
     A thin strip of length L and width W has area L W and perimeter about 2 L: width 2 area / perimeter
     and length perimeter / 2 hold for curved strips too, where bounding boxes and moments do not.
     """
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    perimeter = np.zeros(n)
+    found = Blobs.of(mask) if blobs is None else blobs
+    perimeter = np.zeros(len(found.area))
     contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)  # holes too: a closed ring has two sides
     for c in contours:
         x, y = c[0, 0]
-        perimeter[labels[y, x]] += cv2.arcLength(c, True)
-    return labels, stats[:, cv2.CC_STAT_AREA].astype(np.float64), np.maximum(perimeter, 1.0)
+        perimeter[found.labels[y, x]] += cv2.arcLength(c, True)
+    return found.labels, found.area, np.maximum(perimeter, 1.0)
 
 
 def typical_width_px(area: np.ndarray, perimeter: np.ndarray, sel: np.ndarray) -> float | None:

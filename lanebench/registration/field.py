@@ -21,7 +21,7 @@ import scipy.linalg
 
 from lanebench.features.mount import MountModel
 from lanebench.geometry import wrap_angle
-from lanebench.lanemap import LaneMap
+from lanebench.lanemap import ClassGroups, LaneMap, class_groups
 from lanebench.recent import Recent
 
 
@@ -147,6 +147,8 @@ class FieldRegistration:
     _recent: Recent[tuple[np.ndarray, np.ndarray, np.ndarray], tuple] = field(
         default_factory=lambda: Recent(RECENT_STATES), init=False, repr=False
     )
+    # the points of each class of the frame being registered (every evaluation of one frame asks with its classes)
+    _groups: Recent[np.ndarray, ClassGroups] = field(default_factory=lambda: Recent(1), init=False, repr=False)
 
     def _sigmas(self) -> list[float]:
         """Cauchy scales of the iterations: from half the gate down to sigma (graduated, so that a start a
@@ -177,7 +179,8 @@ class FieldRegistration:
         if seen is None:
             g = self.mount.apply(points, state[3:]) if ground is None else ground
             p = np.column_stack([c * g[:, 0] - s * g[:, 1] + state[0], s * g[:, 0] + c * g[:, 1] + state[1]])
-            q, normal, inside = self.lanemap.nearest(p, classes)
+            groups = self._groups.find(lambda k: k is classes) or self._groups.keep(classes, class_groups(classes, len(p)))
+            q, normal, inside = self.lanemap.nearest(p, classes, groups)
             r = p - q
             d = np.hypot(r[:, 0], r[:, 1])
             beside = d <= 0.5 * self.lanemap.stats.marking_width  # on the paint: the line's own normal
