@@ -159,11 +159,24 @@ def test_kidnapped_vehicle_is_detected_lost_and_searched_for(kidnapped: Path) ->
     """A jump along the lap to where the markings repeat: flagged lost at once, and the search that follows
     never claims a wrong pose and keeps the true pose among its hypotheses while the car drives on."""
     run = drive_kidnapped(kidnapped)
-    claimed = np.array([s == "ok" for s in run.statuses])
-    assert not (claimed[17:] & (run.offsets[17:] > 0.10)).any(), run.offsets  # no wrong pose claimed after the jump
+    claimed = np.array([s in ("ok", "degenerate") for s in run.statuses])
+    assert not (claimed[15:] & (run.offsets[15:] > 0.10)).any(), run.statuses  # no wrong pose claimed after the jump
     assert all(s in ("ok", "degenerate") for s in run.statuses[:15])
     assert "lost" in run.statuses[15:17] and run.recoveries >= 1
     assert run.nearest_hypothesis[-5:].max() < 0.05, run.nearest_hypothesis  # the true pose is among the hypotheses
+
+
+def test_a_jump_the_prediction_cannot_explain_is_searched_for_not_relocked_nearby(
+    synthetic_recording: Path, tmp_path: Path
+) -> None:
+    """A jump 25 cm ahead (half a second of driving) where the view fits well right beside the dead-reckoned pose:
+    the innovation test flags the frame lost. Re-locking the widened prior there took the nearest look-alike and
+    claimed it for 8 frames; searched for at once, nothing wrong is claimed after the frame of the jump."""
+    run = drive_kidnapped(splice_recording(synthetic_recording, tmp_path / "rec", (0, 15), (20, 40)))
+    fixed = np.array([s in ("ok", "degenerate") for s in run.statuses])
+    assert fixed[:15].all() and (run.offsets[:15] < 0.05).all()
+    assert run.recoveries >= 1
+    assert not (fixed[16:] & (run.offsets[16:] > 0.10)).any(), (run.statuses, np.round(run.offsets, 3))
 
 
 def test_kidnapped_vehicle_is_recovered_within_10_frames(synthetic_recording: Path, tmp_path: Path) -> None:

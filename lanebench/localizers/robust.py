@@ -67,8 +67,9 @@ COLUMNS = (
     "best_probability",
 )
 INNOVATION_PROBABILITY = 0.999  # a correction beyond this chi-square quantile disagrees with the prediction
-# Lost frames within one view length of driving before a recovery search: the innovation test alone fails
-# twice among the ~80 frames of a view (30 fps, 0.5 m/s) with probability 80^2 / 2 (1 - 0.999)^2 = 0.3 %.
+# Lost frames within one view length of driving before a recovery search, where the fit alone looks poor (a
+# failed innovation test or a halved fit searches at once; no frame of robust.md's, seeds.md's and starts.md's
+# laps was lost either way).
 LOST_FRAMES = 2
 
 
@@ -120,7 +121,7 @@ def marking_points(
     if len(pts) == 0:
         return pts, np.zeros(0, np.int8)
     if class_aware:
-        cls = classify_pixels(feats.mask, edge, extractor.bev.spec.resolution, lanemap.stats.dash_length)
+        cls = classify_pixels(feats.mask, edge, extractor.bev.spec.resolution, lanemap.stats.dash_length, feats.blobs)
         if lanemap.yellow is not None:
             cls = with_colour(cls, feats.colours)
     else:
@@ -325,15 +326,17 @@ class RobustLocalizer:
         # or under half the fit fraction of the last frame graded ok: consecutive frames share most of their
         # view, so a right pose cannot lose half its fitting points that fast (a kidnap: 1.0 to 0.35 in one frame,
         # the prior holding the old pose; the trefoil's clutter keeps two thirds of it)
-        # That last one searches at once: it has no false alarms to wait out (none in the tracker's laps), and a
-        # frame later the widened prior has re-locked on a look-alike next to the old pose.
+        # That last one and the innovation search at once: neither has false alarms to wait out (no lost frame in
+        # the tracker's laps), and a frame later the widened prior has re-locked on a look-alike next to the old
+        # pose (kidnaps a third of a lap on: a straight read as degenerate 4.4 m off for the rest of the run)
         fit = best.inlier_fraction
         halved = fit < 0.5 * self._fit_ok
-        contradicts = innovation > self._innovation_limit or fit < 0.5 * s.min_fit_fraction or halved
+        jumped = innovation > self._innovation_limit
+        contradicts = jumped or fit < 0.5 * s.min_fit_fraction or halved
         if status != "lost":
             self._fit_ok = fit
         lost = status == "lost"
-        self._watch(lost and contradicts, float(np.hypot(*(best.pose[:2] - origin))), at_once=lost and halved)
+        self._watch(lost and contradicts, float(np.hypot(*(best.pose[:2] - origin))), at_once=lost and (halved or jumped))
         return Estimate(frame.index, best.pose, predicted, status, cov, numbers, view, time.perf_counter() - t0)
 
     def observable_mount(
