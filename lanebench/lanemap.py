@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from lanebench.errors import require
-from lanebench.features.segment import component_shapes, typical_width_px
+from lanebench.features.segment import component_shapes, disc_filter, typical_width_px
 from lanebench.recording import MapInfo
 
 if TYPE_CHECKING:  # features.aerial imports this module's colours
@@ -375,7 +375,6 @@ def _near(mask: np.ndarray | None, rows: np.ndarray, cols: np.ndarray, radius_px
     out = np.zeros(len(rows), bool)
     if mask is None or not len(rows) or not mask.any():
         return out
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1,) * 2)
     for wr, wc, cr, cc in blocks(mask.shape, BLOCK, radius_px):
         win = mask[wr, wc]
         if not win.any():
@@ -383,7 +382,7 @@ def _near(mask: np.ndarray | None, rows: np.ndarray, cols: np.ndarray, radius_px
         lo, hi = np.searchsorted(rows, [wr.start + cr.start, wr.start + cr.stop])
         idx = lo + np.flatnonzero((cols[lo:hi] >= wc.start + cc.start) & (cols[lo:hi] < wc.start + cc.stop))
         if len(idx):
-            grown = cv2.dilate(win.astype(np.uint8), kernel) > 0
+            grown = disc_filter(win.astype(np.uint8), 2 * radius_px + 1, dilate=True) > 0
             out[idx] = grown[rows[idx] - wr.start, cols[idx] - wc.start]
     return out
 

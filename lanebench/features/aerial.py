@@ -18,6 +18,7 @@ from lanebench.errors import require
 from lanebench.features.segment import (
     WhiteSegmentation,
     component_shapes,
+    disc_filter,
     marking_masks,
     remove_small_clusters,
     remove_wide_strokes,
@@ -97,7 +98,7 @@ def glare_mask(background: np.ndarray, resolution: float, cfg: AerialSettings) -
     bright = remove_small_clusters(bright, int(cfg.glare_min_area / resolution**2))
     d = round(cfg.glare_dilate / resolution)
     if d > 0:
-        bright = cv2.dilate(bright, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * d + 1, 2 * d + 1)))
+        bright = disc_filter(bright, 2 * d + 1, dilate=True)
     return bright
 
 
@@ -125,7 +126,7 @@ def _extract_window(
     inside = np.ones(map_bgr.shape[:2], bool) if valid is None else valid
     if valid is not None:  # the map's edge is no marking: keep markings one background disc away from it
         k = 2 * round(2 * cfg.segmentation.max_line_width / res) + 1
-        inside = cv2.erode(valid.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+        inside = disc_filter(valid.astype(np.uint8), k, dilate=False) > 0
     mask, yellow, background = _markings(map_bgr, inside, res, cfg)
     glare = glare_mask(background, res, cfg)
     if valid is not None:
@@ -135,7 +136,7 @@ def _extract_window(
     mask[wide] = 0
     mask = remove_small_clusters(mask, int(cfg.segmentation.min_cluster_area / res**2))
     m = round(cfg.unknown_margin / res)
-    unknown = cv2.dilate(glare, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))) if m > 0 else glare
+    unknown = disc_filter(glare, 2 * m + 1, dilate=True) if m > 0 and glare.any() else glare
     yellow = np.zeros_like(mask) if yellow is None else cv2.bitwise_and(yellow, mask)
     return mask, glare, unknown, wide.astype(np.uint8) * 255, yellow
 

@@ -67,7 +67,8 @@ def disc_rectangles(k: int) -> tuple[np.ndarray, ...]:
 
 
 def disc_filter(image: np.ndarray, k: int, dilate: bool) -> np.ndarray:
-    """Erosion (dilate False) or dilation of `image` by the k x k elliptic disc, OpenCV's borders (ignored)."""
+    """Erosion (dilate False) or dilation of `image` by the k x k elliptic disc (k odd: centred), OpenCV's borders
+    (ignored)."""
     op, pick = (cv2.dilate, cv2.max) if dilate else (cv2.erode, cv2.min)
     rects = disc_rectangles(k)
     out = op(image, rects[0])
@@ -157,7 +158,7 @@ def wide_strokes(mask: np.ndarray, max_width_px: float) -> np.ndarray:
     if not wide.any():
         return np.zeros(mask.shape, bool)
     r = max(1, int(np.ceil(max_width_px)))
-    return cv2.dilate(wide, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+    return disc_filter(wide, 2 * r + 1, dilate=True) > 0
 
 
 def remove_wide_strokes(mask: np.ndarray, max_width_px: float) -> np.ndarray:
