@@ -200,3 +200,22 @@ def test_blobs_of_the_extraction_classify_as_a_fresh_labelling(synthetic_recordi
         assert len(np.unique(fresh)) > 1  # both short and long blobs in view: the test can tell
     noise = (np.random.default_rng(0).random((40, 50)) > 0.6).astype(np.uint8) * 255
     assert np.array_equal(without_small_blobs(noise, 5)[0], remove_small_clusters(noise, 5))
+
+
+def test_colour_tests_by_table_equal_the_float_definitions() -> None:
+    """marking_masks' table look-ups give exactly the float32 tests they stand for: brighter than (1 + contrast)
+    times the background, HSV saturation under / over its bounds, hue in the yellow range."""
+    rng = np.random.default_rng(1)
+    bgr = rng.integers(0, 256, (120, 150, 3), dtype=np.uint8)
+    bgr[:60, :, 1] = bgr[:60, :, 2]  # a yellowish half
+    valid = rng.random((120, 150)) > 0.1
+    cfg = WhiteSegmentation(contrast_threshold=0.3, max_saturation=0.3, min_yellow_saturation=0.4, yellow_hue_deg=(30.0, 75.0))
+    white, yellow, background = marking_masks(bgr, valid, 0.005, cfg, yellow=True)
+    v = bgr.max(axis=2).astype(np.float32)
+    chroma = v - bgr.min(axis=2)
+    bright = valid & (v > np.float32(1.3) * np.maximum(background, 8).astype(np.float32))
+    hue = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)[..., 0].astype(np.float32) * 2.0
+    assert np.array_equal(white > 0, bright & (chroma < np.float32(0.3) * np.maximum(v, 1.0)))
+    assert yellow is not None
+    expected = bright & (chroma >= np.float32(0.4) * np.maximum(v, 1.0)) & (hue >= 30.0) & (hue <= 75.0)
+    assert np.array_equal(yellow > 0, expected) and expected.any() and (white > 0).any()

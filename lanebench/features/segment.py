@@ -97,27 +97,40 @@ def white_marking_mask(
     return white, background
 
 
+@lru_cache(maxsize=8)
+def _thresholds(cfg: WhiteSegmentation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """256-entry uint8 tables of the colour tests on 8-bit brightness v, channel minimum m and background b,
+    each the float32 test's exact integer form: v > (1 + contrast) max(b, 8) is v > BRIGHT[b]; the HSV saturation
+    (v - m) / max(v, 1) under max_saturation is m >= GREY[v], at least min_yellow_saturation is m < SATURATED[v];
+    OpenCV's hue h (degrees / 2) in yellow_hue_deg is YELLOW[h] = 255."""
+    levels = np.arange(256, dtype=np.float32)
+    bright = np.floor(np.float32(1.0 + cfg.contrast_threshold) * np.maximum(levels, 8))  # v > t <=> v > floor(t)
+    grey = levels - np.ceil(np.float32(cfg.max_saturation) * np.maximum(levels, 1.0)) + 1  # v - m < t <=> m > v - ceil(t)
+    saturated = levels - np.ceil(np.float32(cfg.min_yellow_saturation) * np.maximum(levels, 1.0)) + 1
+    lo, hi = cfg.yellow_hue_deg
+    hue = levels * 2.0
+    yellow = ((hue >= lo) & (hue <= hi)) * 255
+    return tuple(np.clip(t, 0, 255).astype(np.uint8) for t in (bright, grey, saturated, yellow))  # type: ignore[return-value]
+
+
 def marking_masks(
     bgr: np.ndarray, valid: np.ndarray, resolution: float, cfg: WhiteSegmentation, *, yellow: bool
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """(white mask, yellow mask or None when not asked for, local background brightness): both colours pass the
-    same contrast test against the local background; white is unsaturated, yellow saturated and of yellow hue."""
+    same contrast test against the local background; white is unsaturated, yellow saturated and of yellow hue.
+    The tests are table look-ups on the 8-bit channels (`_thresholds`), a few byte passes over a large map."""
     value, vmin = brightness_and_saturation(bgr)
     k = cfg.floor_smoothing_px
     floor = cv2.blur(value, (k, k)) if k > 1 else value
     background = local_background(floor, resolution, cfg.max_line_width, valid)
-    v = value.astype(np.float32)
-    bright = v > np.float32(1.0 + cfg.contrast_threshold) * np.maximum(background, 8).astype(np.float32)
-    bright &= valid
-    chroma = v - vmin
-    unsaturated = chroma < np.float32(cfg.max_saturation) * np.maximum(v, 1.0)  # HSV saturation test
-    white = (bright & unsaturated).astype(np.uint8) * 255
+    bright_t, grey_t, saturated_t, yellow_t = _thresholds(cfg)
+    bright = cv2.bitwise_and(cv2.compare(value, cv2.LUT(background, bright_t), cv2.CMP_GT), valid.astype(np.uint8) * 255)
+    white = cv2.bitwise_and(bright, cv2.compare(vmin, cv2.LUT(value, grey_t), cv2.CMP_GE))
     if not yellow:
         return white, None, background
-    hue = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)[..., 0].astype(np.float32) * 2.0  # OpenCV's 8-bit hue is degrees / 2
-    lo, hi = cfg.yellow_hue_deg
-    is_yellow = bright & (chroma >= np.float32(cfg.min_yellow_saturation) * np.maximum(v, 1.0)) & (hue >= lo) & (hue <= hi)
-    return white, is_yellow.astype(np.uint8) * 255, background
+    hue = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)[..., 0]  # OpenCV's 8-bit hue is degrees / 2
+    saturated = cv2.compare(vmin, cv2.LUT(value, saturated_t), cv2.CMP_LT)
+    return white, cv2.bitwise_and(cv2.bitwise_and(bright, saturated), cv2.LUT(hue, yellow_t)), background
 
 
 @dataclass(frozen=True)
