@@ -15,10 +15,13 @@ paint, and the answers are those of the whole-raster computation.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import os
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import cv2
 import numpy as np
@@ -119,6 +122,9 @@ def class_groups(cls: np.ndarray | LineClass, n: int) -> ClassGroups:
     return [(c, np.flatnonzero(codes == c)) for c in present]
 
 
+T = TypeVar("T")
+R = TypeVar("R")
+AMBIGUOUS_DASHES = 2000  # dashes whose neighbourhoods _ambiguous_ends gathers at once (a memory bound)
 DASH_PATTERN = 4  # whole components of one length (within DASH_SPREAD of each other) that make a dash pattern
 DASH_SPREAD = 1.25
 
@@ -257,12 +263,14 @@ def _ambiguous_ends(
     cut short by glare reads as a dash beside the rest of it. Matched as either class, such paint fits a camera
     that reads it right; a solid line beside dashes (a lane width away) is not in line with them."""
     rows, cols, comp = [], [], []
-    for r0, r1, offset, lab in comps.strips:
-        rr, cc = np.nonzero(mask[r0:r1])
-        rows.append(rr + r0)
-        cols.append(cc)
-        comp.append(offset + lab)
-    r, c, k = (np.concatenate(a) if a else np.zeros(0, np.int64) for a in (rows, cols, comp))
+    for r0, r1, offset, lab in comps.strips:  # the pixels of solid lines and dashes only, in int32: a large map's
+        rr, cc = np.nonzero(mask[r0:r1])  # tens of millions of marking pixels
+        kk = offset + lab
+        judged = comp_class[kk] >= 0
+        rows.append((rr[judged] + r0).astype(np.int32))
+        cols.append(cc[judged].astype(np.int32))
+        comp.append(kk[judged].astype(np.int32))
+    r, c, k = (np.concatenate(a) if a else np.zeros(0, np.int32) for a in (rows, cols, comp))
     kind = comp_class[k]
     solid, dash = np.flatnonzero(kind == LineClass.SOLID), np.flatnonzero(kind == LineClass.DASHED)
     none = (np.zeros(0, np.int64), np.zeros(0, np.int64))
@@ -288,20 +296,25 @@ def _ambiguous_ends(
     if not len(ids):
         return none
     tree = cKDTree(np.column_stack([c[solid], r[solid]]))
-    reach = np.maximum(hi[ids], -lo[ids]) + period_px
-    near = tree.query_ball_point(np.column_stack([mc[ids], mr[ids]]), reach)
-    owner = np.repeat(ids, [len(x) for x in near])
-    hits = solid[np.concatenate([np.asarray(x, np.int64) for x in near])] if len(owner) else np.zeros(0, np.int64)
-    qc, qr = c[hits] - mc[owner], r[hits] - mr[owner]
-    t = qc * ac[owner] + qr * ar[owner]
-    across = np.abs(qr * ac[owner] - qc * ar[owner])
-    beyond = ((t > hi[owner]) & (t <= hi[owner] + period_px)) | ((t < lo[owner]) & (t >= lo[owner] - period_px))
-    meet = across <= 2.0 * width_px
-    touch = np.flatnonzero(beyond & meet)
-    if not len(touch):
+    owners, contacts = [], []
+    # a few thousand dashes at a time: each finds the solid paint within its reach, a thousand pixels or more, and
+    # a large map's tens of thousands of dashes at once held gigabytes of those lists (5.3 GB at 20000 x 20000 px)
+    for part in np.array_split(ids, -(-len(ids) // AMBIGUOUS_DASHES)):
+        reach = np.maximum(hi[part], -lo[part]) + period_px
+        near = tree.query_ball_point(np.column_stack([mc[part], mr[part]]), reach)
+        owner = np.repeat(part, [len(x) for x in near])
+        hits = solid[np.concatenate([np.asarray(x, np.int64) for x in near])] if len(owner) else np.zeros(0, np.int64)
+        qc, qr = c[hits] - mc[owner], r[hits] - mr[owner]
+        t = qc * ac[owner] + qr * ar[owner]
+        across = np.abs(qr * ac[owner] - qc * ar[owner])
+        beyond = ((t > hi[owner]) & (t <= hi[owner] + period_px)) | ((t < lo[owner]) & (t >= lo[owner] - period_px))
+        touch = np.flatnonzero(beyond & (across <= 2.0 * width_px))  # meets the dash's end
+        owners.append(owner[touch])
+        contacts.append(hits[touch])
+    contact, touch_owner = np.concatenate(contacts), np.concatenate(owners)
+    if not len(contact):
         return none
     # the line's paint within one period of each meeting point, of the line that meets it
-    contact = hits[touch]
     grown = tree.query_ball_point(np.column_stack([c[contact], r[contact]]), period_px)
     which = np.repeat(np.arange(len(contact)), [len(x) for x in grown])
     got = solid[np.concatenate([np.asarray(x, np.int64) for x in grown])]
@@ -316,15 +329,15 @@ def _ambiguous_ends(
     ec, er = c[got] - gc[which], r[got] - gr[which]
     lcc, lrr, lcr = (np.bincount(which, w, m) / cnt for w in (ec * ec, er * er, ec * er))
     line_angle = 0.5 * np.arctan2(2.0 * lcr, lcc - lrr)
-    parallel = np.abs(np.cos(line_angle - angle[owner[touch]])) >= np.cos(np.pi / 4)
+    parallel = np.abs(np.cos(line_angle - angle[touch_owner])) >= np.cos(np.pi / 4)
     # and the dash on the line's own continuation (on a bend, a dash's axis meets the outer line far to the side)
     lc, lr = np.cos(line_angle), np.sin(line_angle)
-    dc2, dr2 = mc[owner[touch]] - c[contact], mr[owner[touch]] - r[contact]
+    dc2, dr2 = mc[touch_owner] - c[contact], mr[touch_owner] - r[contact]
     parallel &= np.abs(dr2 * lc - dc2 * lr) <= 2.0 * width_px
     # a line in line with dashes at both of its ends (contacts farther apart than two periods) is a merged run
     lines, ends = k[contact[parallel]], np.column_stack([c[contact[parallel]], r[contact[parallel]]])
     merged = [line for line in np.unique(lines) if np.ptp(ends[lines == line], axis=0).max(initial=0.0) > 2.0 * period_px]
-    take = np.r_[np.flatnonzero(np.isin(k, owner[touch][parallel])), got[parallel[which]], solid[np.isin(k[solid], merged)]]
+    take = np.r_[np.flatnonzero(np.isin(k, touch_owner[parallel])), got[parallel[which]], solid[np.isin(k[solid], merged)]]
     take = np.unique(take)
     return r[take], c[take]
 
@@ -344,22 +357,52 @@ def blocks(shape: tuple[int, ...], side: int, halo: int) -> Iterator[tuple[slice
             )
 
 
+SETUP_THREADS = min(2, os.cpu_count() or 1)  # threads the map's set-up spreads its blocks over (OpenCV and numpy release the GIL)
+
+
+def in_order(fn: Callable[[T], R], items: Iterable[T], threads: int | None = None) -> Iterator[R]:
+    """fn of each item, in the items' order, on `threads` threads; at most one item per thread is in flight (each
+    holds a block's temporaries), and the items are drawn in the caller's thread (a window reader need not be
+    thread-safe). Blocks are independent, so the results are the same on any number of threads (default
+    SETUP_THREADS)."""
+    threads = SETUP_THREADS if threads is None else threads
+    if threads <= 1:
+        yield from map(fn, items)
+        return
+    with ThreadPoolExecutor(threads) as pool:
+        pending: deque[Future[R]] = deque()
+        for item in items:
+            pending.append(pool.submit(fn, item))
+            if len(pending) >= threads:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+
+
 def _ridges(classes: np.ndarray, sigma_px: float) -> dict[LineClass, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Per class, the (rows, cols, Mx2 unit line normal in image u, -v) of its centre-ridge pixels in row-major
     order, computed block by block with a halo wider than the normals' smoothing (same values as whole)."""
     halo = 2 * (int(np.ceil(4 * sigma_px)) + 1) + 4  # two Gaussian blurs of radius 4 sigma and a 3x3 Sobel
     found: dict[LineClass, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {c: [] for c in LineClass}
-    for wr, wc, cr, cc in blocks(classes.shape, 2 * BLOCK, halo):
+
+    def block_ridges(block: tuple[slice, slice, slice, slice]) -> dict[LineClass, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        wr, wc, cr, cc = block
         win = classes[wr, wc]
         if not (win[cr, cc] >= 0).any():
-            continue
+            return {}
         tensor = _structure_tensor((win >= 0).astype(np.uint8) * 255, sigma_px)
+        part = {}
         for c in LineClass:
             sel = (win == c) | (win == LineClass.UNKNOWN) if c != LineClass.UNKNOWN else win >= 0
             rows, cols = np.nonzero(centre_ridge(sel)[cr, cc])
             rows, cols = rows + cr.start, cols + cc.start
             normal = _normal(*(t[rows, cols] for t in tensor))  # only where a ridge is: the angle is costly
-            found[c].append((rows + wr.start, cols + wc.start, normal))
+            part[c] = (rows + wr.start, cols + wc.start, normal)
+        return part
+
+    for part in in_order(block_ridges, blocks(classes.shape, 2 * BLOCK, halo)):
+        for c, ridge in part.items():
+            found[c].append(ridge)
     out = {}
     for c, parts in found.items():
         rows = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
@@ -414,11 +457,14 @@ def _table(
         side = TILE * -(-max(h, w) // TILE) if whole else BLOCK
         halo = 0 if whole else int(np.ceil(1.05 * band_px)) + 2  # the 5x5 chamfer distance is within 2 % of L2
         starts = np.searchsorted(rows, np.arange(h + 1))  # ridge pixels of rows [a, b): starts[a]:starts[b]
-        for wr, wc, cr, cc in blocks(shape, side, halo):
+
+        def block_tiles(block: tuple[slice, slice, slice, slice]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
+            """(ridge pixels of the block, its tiles' ranks, its non-empty tiles, tiles per row) or None: no paint near."""
+            wr, wc, cr, cc = block
             idx = np.arange(starts[wr.start], starts[wr.stop])
             idx = idx[(cols[idx] >= wc.start) & (cols[idx] < wc.stop)]
             if not len(idx):
-                continue
+                return None
             src = np.full((wr.stop - wr.start, wc.stop - wc.start), 255, np.uint8)
             src[rows[idx] - wr.start, cols[idx] - wc.start] = 0  # row-major, like OpenCV's DIST_LABEL_PIXEL labels
             dist, lab = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
@@ -437,14 +483,21 @@ def _table(
             tiles = grid.reshape(th, TILE, tw, TILE).transpose(0, 2, 1, 3).reshape(th * tw, TILE * TILE)
             kept = np.flatnonzero(tiles.any(axis=1))
             if not len(kept):
+                return None
+            return np.where(present > 0, idx.take(np.maximum(present - 1, 0)) + 1, 0).astype(np.int32), tiles[kept], kept, tw
+
+        grid_blocks = list(blocks(shape, side, halo))
+        for (wr, wc, cr, cc), found in zip(grid_blocks, in_order(block_tiles, grid_blocks), strict=True):
+            if found is None:
                 continue
-            cells.append(tiles[kept].reshape(-1))
+            labels, kept_tiles, kept, tw = found
+            cells.append(kept_tiles.reshape(-1))
             first.append(np.full(len(kept), n_cand, np.int64))
-            candidates.append(np.where(present > 0, idx.take(np.maximum(present - 1, 0)) + 1, 0).astype(np.int32))
+            candidates.append(labels)
             t0r, t0c = (wr.start + cr.start) // TILE, (wc.start + cc.start) // TILE
             directory[t0r + kept // tw, t0c + kept % tw] = n_slots + np.arange(len(kept))
             n_slots += len(kept)
-            n_cand += len(present)
+            n_cand += len(labels)
     cat = np.concatenate
     return NearestTable(world, normal, directory, cat(cells), cat(first), cat(candidates), np.r_[False, open_end])
 

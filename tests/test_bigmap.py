@@ -3,6 +3,7 @@ memory follows the paint (not the map's area), the paper's ROI crop is exact, an
 
 from __future__ import annotations
 
+import time
 import tracemalloc
 from pathlib import Path
 
@@ -63,9 +64,11 @@ def test_small_blocks_and_band_give_the_whole_raster_answers(handmade_recording:
     assert not in1[~in0].any()
 
 
-def test_tables_hold_only_the_tiles_near_paint() -> None:
+def test_tables_hold_only_the_tiles_near_paint(monkeypatch: pytest.MonkeyPatch) -> None:
     """A 3000 x 3000 px map with three lines: tables cover the tiles within the band of them, far below the
-    dense int32 tables (3 classes x 4 bytes a pixel), and the build's peak stays a few bytes per map pixel."""
+    dense int32 tables (3 classes x 4 bytes a pixel), and the build's peak stays a few bytes per map pixel (on one
+    thread: each further thread holds one more block's temporaries, a constant)."""
+    monkeypatch.setattr(lanemap_module, "SETUP_THREADS", 1)
     h = w = 3000
     rows = (1400, 1460, 1520)
     mask = road_mask(h, w, rows)
@@ -204,3 +207,26 @@ def test_geotiff_map_read_window_by_window_matches_the_whole_image(handmade_reco
     for name in ("mask", "glare", "points"):
         assert np.array_equal(getattr(tiled, name), getattr(whole, name)), name
     assert np.array_equal(tiled.unknown.mask, whole.unknown.mask)
+
+
+def test_blocks_on_threads_come_back_in_order_with_few_in_flight() -> None:
+    """in_order: the results of every item in the items' order whatever the threads finish first, with at most one
+    item per thread drawn ahead (each holds a block's temporaries)."""
+    drawn, done = [], []
+
+    def items():
+        for i in range(40):
+            drawn.append(i)
+            yield i
+
+    def slow(i: int) -> int:
+        time.sleep(0.002 * (i % 3))  # later items often finish first
+        done.append(i)
+        return i * i
+
+    out = []
+    for r in lanemap_module.in_order(slow, items(), threads=2):
+        out.append(r)
+        assert len(drawn) - len(out) <= 2
+    assert out == [i * i for i in range(40)] and sorted(done) == list(range(40))
+    assert list(lanemap_module.in_order(slow, range(5), threads=1)) == [0, 1, 4, 9, 16]

@@ -26,7 +26,7 @@ from lanebench.features.segment import (
     voxel_downsample,
     wide_strokes,
 )
-from lanebench.lanemap import Colour, blocks, check_colours
+from lanebench.lanemap import Colour, blocks, check_colours, in_order
 from lanebench.recording import MapInfo
 
 
@@ -163,16 +163,20 @@ def extract_aerial_windows(window: WindowReader, info: MapInfo, cfg: AerialSetti
     cfg.validate()
     h, w = info.height, info.width
     halo = _reach(cfg, info.resolution)
-    # zeros the OS maps on first write: the rasters' empty blocks (most of a large map) are never written, so
-    # they take no memory
+    # zeros the OS maps on first write: the rasters' empty rows (most of a large map's glare and unknown rasters)
+    # are never written, so they take no memory
     mask, glare, yellow = (np.zeros((h, w), np.uint8) for _ in range(3))
     unknown, unseen = (np.zeros((h, w), bool) for _ in range(2))
-    for wr, wc, cr, cc in blocks((h, w), block, halo):
-        m, g, u, wide, y = _extract_window(*window(wr.start, wr.stop, wc.start, wc.stop), info.resolution, cfg)
-        target = np.s_[wr.start + cr.start : wr.start + cr.stop, wc.start + cc.start : wc.start + cc.stop]
+    grid = list(blocks((h, w), block, halo))
+    read = ((window(wr.start, wr.stop, wc.start, wc.stop)) for wr, wc, _, _ in grid)
+    found = in_order(lambda win: _extract_window(*win, info.resolution, cfg), read)
+    for (wr, wc, cr, cc), (m, g, u, wide, y) in zip(grid, found, strict=True):
+        cols = slice(wc.start + cc.start, wc.start + cc.stop)
         for out, part in zip((mask, glare, unknown, unseen, yellow), (m, g, u, cv2.bitwise_or(u, wide), y), strict=True):
-            if part[cr, cc].any():
-                out[target] = part[cr, cc]
+            core = part[cr, cc]
+            rows = np.flatnonzero(core.any(axis=1))  # only rows that hold something: the others' pages stay unmapped
+            if len(rows):
+                out[wr.start + cr.start + rows, cols] = core[rows]
     pts = []
     for r in range(0, h, block):  # row-major, as np.nonzero of the whole mask
         rows, cols = np.nonzero(mask[r : r + block])
@@ -218,17 +222,26 @@ def estimate_marking_width(
                 out += [] if width is None else [width * res]
         return out
 
-    for k, (wr, wc, cr, cc) in enumerate(order):
-        if k >= len(spread) and widths():
-            break
-        bgr, valid = window(wr.start, wr.stop, wc.start, wc.stop)
+    def shapes(item: tuple[tuple[np.ndarray, np.ndarray | None], slice, slice]) -> list[tuple[np.ndarray, np.ndarray] | None]:
+        """Per colour, (area, perimeter) of one block's blobs (None: none, or the colour not asked for)."""
+        (bgr, valid), cr, cc = item
         inside = np.ones(bgr.shape[:2], bool) if valid is None else valid
         white, yellow, _ = marking_masks(bgr, inside, res, loose.segmentation, yellow=with_yellow)
-        for found, mask in zip(blobs, (white if with_white else None, yellow), strict=True):
+        out: list[tuple[np.ndarray, np.ndarray] | None] = []
+        for mask in (white if with_white else None, yellow):
+            area = perimeter = np.zeros(0)
             if mask is not None:
                 _, area, perimeter = component_shapes(np.ascontiguousarray(remove_wide_strokes(mask, max_width_px)[cr, cc]))
-                if len(area) > 1:
-                    found.append((area[1:], perimeter[1:]))
+            out.append((area[1:], perimeter[1:]) if len(area) > 1 else None)
+        return out
+
+    read = ((window(wr.start, wr.stop, wc.start, wc.stop), cr, cc) for wr, wc, cr, cc in order)
+    for k, per_colour in enumerate(in_order(shapes, read)):
+        if k >= len(spread) and widths():
+            break
+        for found, shape in zip(blobs, per_colour, strict=True):
+            if shape is not None:
+                found.append(shape)
     found = widths()
     require(bool(found), "extractor.marking_width", f"no line-shaped marking in {info.image}; give the marking width")
     return max(found)
