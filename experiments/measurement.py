@@ -21,6 +21,7 @@ Writes results/measurement.md, measurement_tracker.md and measurement.png.
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 import time
 from collections.abc import Sequence
@@ -54,6 +55,8 @@ PINNED = "field, mount estimated (directions the frame pins)"  # MountEstimator'
 EVERY = "field, mount estimated (every direction)"
 FILTERED = "field, mount estimated (every direction, filtered over frames)"  # the robust tracker's mount prior
 REMAPPED = "field, the tracker's registration (filtered mount, a free direction left to the prior)"
+BAND = "field, the tracker's registration, paint band (localizer.paint_band=true)"  # offsets within the paint: no misfit
+RESIDUALS = {"width as noise": (), "paint band": ("localizer.paint_band=true",)}  # the tracker laps' residual models
 
 
 def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
@@ -73,6 +76,7 @@ def floor(track: str, wobble: float, world: tuple[str, ...]) -> list[dict]:
         EVERY: (estimating, "all", False),
         FILTERED: (pipe.robust(mount="estimated"), "filtered", False),
         REMAPPED: (pipe.robust(mount="estimated"), "filtered", True),
+        BAND: (pipe.robust(mount="estimated", paint_band=True), "filtered", True),
     }
     last_t: float | None = None
     lw = float(pipe.lane_width)
@@ -158,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     for track in tracks:
         for w in amplitudes:
             rows += floor(track, w, world)
-            print(pd.DataFrame(rows[-6:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
+            print(pd.DataFrame(rows[-7:])[["track", "wobble deg", "method", "success"]].to_string(header=False), flush=True)
     table = pd.DataFrame(rows)
     fixed = table[table.method == "field, mount fixed"].set_index(["track", "wobble deg"])["ms per registration"]
     cost = {
@@ -175,7 +179,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         "`the tracker's registration`: as `filtered over frames`, and where the real cost leaves a direction free the "
         "frame is refit with the markings' part along it dropped (Zhang's solution remapping, as the robust tracker and "
         "the particle filter do): along that direction the pose is the prior's, here the true pose, so its success "
-        "is the floor of the directions the markings do constrain. `ms per registration` includes the probe of the "
+        "is the floor of the directions the markings do constrain. `paint band`: the same with a point's offset "
+        "within a quarter marking width of its centreline taken as the paint's own width, no misfit "
+        "(`localizer.paint_band=true`: the width-as-noise model rewards a state that narrows the band, README). "
+        "`ms per registration` includes the probe of the "
         "weakest direction. "
         "Estimating pitch and roll costs "
         f"{cost[FILTERED]:.2f} ms per frame over the fixed-mount registration the robust tracker's way, "
@@ -195,36 +202,37 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 def tracker_rows(args: argparse.Namespace, tracks: Sequence[str], world: tuple[str, ...]) -> pd.DataFrame:
-    """Success of the robust tracker per track and motion model at each wobble amplitude (10 fps laps)."""
+    """Success of the robust tracker per residual model, track and motion model at each wobble amplitude (10 fps laps)."""
     runs = runs_dir(args, "measurement")
     rows = []
-    for track in tracks:
-        for motion in MOTIONS:
-            row: dict = {"track": track, "unseen": track in UNSEEN, "motion": motion}
-            for w in TRACKER_AMPLITUDES:
-                overrides = [
-                    "dataset=synthetic",
-                    f"dataset.world.track={track}",
-                    "dataset.world.fps=10",
-                    f"dataset.world.wobble_deg={w}",
-                    *world,
-                    "localizer=robust",
-                    f"localizer.motion={motion}",
-                    *STRICT_OVERRIDES,
-                    *QUIET,
-                ]
-                summary, _ = run_cached(overrides, runs / "tracker" / f"{track}-{motion}-wobble{w:g}")
-                row[f"success wobble {w:g}"] = summary["success_rate"]
-                row[f"pitch err med deg, wobble {w:g}"] = summary.get("pitch_error_deg_median", np.nan)
-            row["drop 0 -> 1.5 (points)"] = 100 * (row["success wobble 0"] - row["success wobble 1.5"])
-            rows.append(row)
-            print(pd.DataFrame(rows[-1:]).to_string(header=False), flush=True)
+    for (residuals, extra), track, motion in itertools.product(RESIDUALS.items(), tracks, MOTIONS):
+        row: dict = {"track": track, "unseen": track in UNSEEN, "motion": motion, "residuals": residuals}
+        for w in TRACKER_AMPLITUDES:
+            overrides = [
+                "dataset=synthetic",
+                f"dataset.world.track={track}",
+                "dataset.world.fps=10",
+                f"dataset.world.wobble_deg={w}",
+                *world,
+                "localizer=robust",
+                f"localizer.motion={motion}",
+                *extra,
+                *STRICT_OVERRIDES,
+                *QUIET,
+            ]
+            name = f"{track}-{motion}-wobble{w:g}" + ("-band" if extra else "")
+            summary, _ = run_cached(overrides, runs / "tracker" / name)
+            row[f"success wobble {w:g}"] = summary["success_rate"]
+            row[f"pitch err med deg, wobble {w:g}"] = summary.get("pitch_error_deg_median", np.nan)
+        row["drop 0 -> 1.5 (points)"] = 100 * (row["success wobble 0"] - row["success wobble 1.5"])
+        rows.append(row)
+        print(pd.DataFrame(rows[-1:]).to_string(header=False), flush=True)
     return pd.DataFrame(rows)
 
 
 def plot(table: pd.DataFrame, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    for method, style in zip(table.method.unique(), ("-o", "--s", "-^", ":v", "-.D", "-x"), strict=False):
+    for method, style in zip(table.method.unique(), ("-o", "--s", "-^", ":v", "-.D", "-x", "-*"), strict=False):
         sub = table[table.method == method].groupby("wobble deg")
         axes[0].plot(sub["success"].min(), style, label=method)
         axes[1].plot(sub["heading med deg"].max(), style, label=method)

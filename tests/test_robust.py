@@ -19,6 +19,7 @@ from lanebench.errors import ConfigError
 from lanebench.features.aerial import AerialSettings, extract_aerial
 from lanebench.features.bev_motion import BevMotion
 from lanebench.features.mount import MountModel
+from lanebench.features.segment import grid_downsample
 from lanebench.geometry import compose as compose_pose
 from lanebench.geometry import relative, transform_points
 from lanebench.lanemap import LaneMap, LineClass, _split_short_long
@@ -27,7 +28,7 @@ from lanebench.localizers.motion import Motion, MotionModel, MotionNoise, Textur
 from lanebench.pipeline import build_pipeline
 from lanebench.recent import Recent
 from lanebench.recording import MapInfo
-from lanebench.registration.field import FieldRegistration, FieldSettings, Prior
+from lanebench.registration.field import FieldRegistration, FieldSettings, Prior, map_settings, point_cell
 
 RES = 0.005
 LINE = 0.025
@@ -557,3 +558,27 @@ def test_a_texture_step_gives_constant_velocity_its_twist_before_any_estimate() 
     motion = BevMotion(spec, np.ones(spec.shape, bool))
     assert model.texture_step(motion, bev, frame) is None
     assert model.texture_step(motion, bev, frame, degenerate=True) is not None
+
+
+def test_paint_band_hardly_rewards_a_narrower_band() -> None:
+    """The width-as-noise residual scores a cloud whose paint band looks narrower (a wrong pitch scales the far
+    ground) far better than the true one; with the paint band (localizer.paint_band) a point's offset within a
+    quarter marking width is no misfit, so narrowing gains a small fraction of that, while a shift by one marking
+    width still costs."""
+    lanemap, world = straight_road(dashes=False)
+    pose = np.array([2.0, 0.0, 0.0])
+    solid = np.full(len(world), LineClass.SOLID, np.int8)
+    pts, cls = grid_downsample(vehicle_cloud(world, pose), solid, point_cell(lanemap))
+    line = np.where(pts[:, 1] > 0, LANE, -LANE)
+    narrowed = np.column_stack([pts[:, 0], line + 0.6 * (pts[:, 1] - line)])
+    shifted = pts + np.array([0.0, lanemap.stats.marking_width])
+    cam = Camera(Intrinsics(640, 480, 400, 400, 320, 240), Mount(0.1, 0.0, 0.18, 22.0))
+    state = np.r_[pose, 0.0, 0.0]
+    gain, shift_cost = {}, {}
+    for band in (False, True):
+        reg = FieldRegistration(lanemap, MountModel(cam), map_settings(lanemap, RES, LANE, paint_band=band), False)
+        truth, narrow, shift = (reg.cost(*reg.residuals(p, cls, state, jacobian=False)[:2]) for p in (pts, narrowed, shifted))
+        gain[band], shift_cost[band] = truth - narrow, shift - truth
+    assert gain[False] > 10.0  # the bias: a band 0.6 as wide fits "better" by that much
+    assert 0 <= gain[True] < 0.25 * gain[False]
+    assert shift_cost[True] > 10.0

@@ -40,6 +40,7 @@ mount: estimated              # estimated (pitch / roll per frame from the refin
 mount_sigma_deg: 2.0          # first guess of the std of the pitch / roll about camera.yaml (then measured)
 mount_rate_deg_s: 10.0        # first guess of how fast pitch / roll change (then measured)
 class_aware: true             # solid matches solid, dashed matches dashed
+paint_band: false             # true: a point within a quarter marking width of its centreline (where a point, the mean of a cell half a marking wide, sits on the paint) is no misfit; the width-as-noise model rewards a state that narrows the paint band (README: the measurement floor)
 skip_unknown: true            # skip points the mode places in map regions without information
 min_source_points: 30
 min_fit_fraction: 0.5         # a frame with fewer points near their marking is lost

@@ -35,6 +35,7 @@ selection: posterior          # posterior (field likelihood x motion prior) | li
 fusion: true                  # the motion prior enters the registration (false: registration alone)
 remap: true                   # a direction the markings leave free (a slide along one arc) moves by the prior alone (Zhang et al.)
 skip_unknown: true            # skip points that the prediction places in map regions without information
+paint_band: false             # true: a point within a quarter marking width of its centreline (where a point, the mean of a cell half a marking wide, sits on the paint) is no misfit; the width-as-noise model rewards a state that narrows the paint band (README: the measurement floor)
 min_source_points: 30
 min_fit_fraction: 0.5         # a frame with fewer points near their marking is lost
 recovery: true                # after 2 lost frames within a view length: search around the dead-reckoned pose and the whole map

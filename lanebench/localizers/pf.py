@@ -113,6 +113,7 @@ class PFSettings:
     mount_sigma_deg: float = RobustSettings.mount_sigma_deg
     mount_rate_deg_s: float = RobustSettings.mount_rate_deg_s
     class_aware: bool = True
+    paint_band: bool = RobustSettings.paint_band  # the refinement's residual model (as the robust tracker's)
     skip_unknown: bool = True
     min_source_points: int = RobustSettings.min_source_points
     min_fit_fraction: float = RobustSettings.min_fit_fraction
@@ -221,7 +222,7 @@ class ParticleFilter:
     def __post_init__(self) -> None:
         s = self.settings
         s.validate()
-        model = map_settings(self.lanemap, self.extractor.bev.spec.resolution, self.lane_width)
+        model = map_settings(self.lanemap, self.extractor.bev.spec.resolution, self.lane_width, s.paint_band)
         self.fine_cell = point_cell(self.lanemap)
         # the registration uses the robust tracker's points (`correlation` per marking-width square); the
         # particles are weighted with one point per square, each an independent measurement (a quarter of the lookups)

@@ -94,6 +94,7 @@ class RobustSettings:
     fusion: bool = True  # the motion prior enters the registration (off: registration alone)
     remap: bool = True  # a direction the markings leave free (a slide along one arc) comes from the prior alone
     skip_unknown: bool = True  # drop points the prediction puts in map regions with no information
+    paint_band: bool = False  # a point within a quarter marking width of its centreline is no misfit (map_settings)
     min_source_points: int = 30
     min_fit_fraction: float = 0.5  # below this share of points near their marking the frame is lost
     recovery: bool = True  # search again (around the last pose and the whole map) after LOST_FRAMES lost frames in a view
@@ -158,7 +159,7 @@ class RobustLocalizer:
         self.field = FieldRegistration(
             self.lanemap,
             self.mount_model,
-            map_settings(self.lanemap, self.extractor.bev.spec.resolution, self.lane_width),
+            map_settings(self.lanemap, self.extractor.bev.spec.resolution, self.lane_width, s.paint_band),
             estimate_mount=s.mount == "estimated",
         )
         self.mount_filter = MountFilter(np.radians(s.mount_sigma_deg), np.radians(s.mount_rate_deg_s))

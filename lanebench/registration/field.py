@@ -32,6 +32,7 @@ class FieldSettings:
     sigma: float  # Cauchy scale of a point's distance to its marking
     gate: float  # farther pairs are outliers (no correspondence)
     correlation: float = 1.0  # points per independent measurement
+    band: float = 0.0  # a point this near its centreline lies on the paint itself: no misfit (map_settings)
     max_iterations: int = 10
     tolerance: float = 3e-4  # metres / radians: a smaller step has converged
 
@@ -98,15 +99,20 @@ def point_cell(lanemap: LaneMap) -> float:
     return lanemap.stats.marking_width / 2
 
 
-def map_settings(lanemap: LaneMap, bev_resolution: float, lane_width: float) -> FieldSettings:
+def map_settings(lanemap: LaneMap, bev_resolution: float, lane_width: float, paint_band: bool = False) -> FieldSettings:
     """The residual model on a map: from its measured marking width, the coarser of the BEV's and the map's
-    pixel, and the lane width."""
+    pixel, and the lane width; `paint_band`: a point's offset within the paint's own width is no misfit."""
     w = lanemap.stats.marking_width
     pixel = max(bev_resolution, lanemap.info.resolution)
     return FieldSettings(
         sigma=float(np.hypot(w / np.sqrt(12), pixel)),  # uniform paint width + pixel
         gate=lane_width / 4,  # farther than a quarter lane from its line: belongs to no line
         correlation=(w / point_cell(lanemap)) ** 2,
+        # a point is the mean of a cell half a marking wide: on the paint, two cells across the band, it sits about a
+        # quarter marking width off the centreline by the paint's own width, and a cost on that offset rewards any
+        # state that makes the band look narrower (a pitch or roll that scales the far ground: with one line in view
+        # nothing else forbids it); with the band only the offset beyond it counts (6x less reward, a unit test)
+        band=point_cell(lanemap) / 2 if paint_band else 0.0,
     )
 
 
@@ -186,9 +192,12 @@ class FieldRegistration:
             beside = d <= 0.5 * self.lanemap.stats.marking_width  # on the paint: the line's own normal
             direction = np.where(beside[:, None], normal, r / np.maximum(d, 1e-12)[:, None])
             e = np.einsum("ni,ni->n", direction, r)
+            band = self.settings.band
+            on_paint = np.abs(e) < band
+            e = np.where(on_paint, 0.0, e - np.copysign(band, e))  # the misfit beyond the paint's own width
             inlier = inside & (d < self.settings.gate)
-            seen = self._recent.keep((points, classes, state.copy()), (g, direction, e, inlier))
-        g, direction, e, inlier = seen
+            seen = self._recent.keep((points, classes, state.copy()), (g, direction, e, inlier, on_paint))
+        g, direction, e, inlier, on_paint = seen
         if not jacobian:
             return e, inlier, None
         jac = np.zeros((len(points), 5))
@@ -199,6 +208,7 @@ class FieldRegistration:
             for k in range(2):
                 dm = np.column_stack([c * jm[:, 0, k] - s * jm[:, 1, k], s * jm[:, 0, k] + c * jm[:, 1, k]])
                 jac[:, 3 + k] = np.einsum("ni,ni->n", direction, dm)
+        jac[on_paint] = 0.0
         return e, inlier, jac
 
     def observable_mount(
