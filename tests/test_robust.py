@@ -582,3 +582,12 @@ def test_paint_band_hardly_rewards_a_narrower_band() -> None:
     assert gain[False] > 10.0  # the bias: a band 0.6 as wide fits "better" by that much
     assert 0 <= gain[True] < 0.25 * gain[False]
     assert shift_cost[True] > 10.0
+    # the paint's width lies across the line: a point beyond a dash's end keeps its full pull along it
+    dashed, _ = straight_road()
+    past_end = np.array([[0.2 + DASH + 0.02, 0.0]])  # 2 cm beyond the first dash's end, on its line
+    ends = []
+    for band in (False, True):
+        reg = FieldRegistration(dashed, MountModel(cam), map_settings(dashed, RES, LANE, paint_band=band), False)
+        ends.append(reg.residuals(past_end, np.array([LineClass.DASHED], np.int8), np.zeros(5), jacobian=False)[0][0])
+    band = point_cell(dashed) / 2  # what the band takes off a point beside the line
+    assert abs(ends[0]) > 0.015 and 0 <= abs(ends[0]) - abs(ends[1]) < 0.2 * band

@@ -192,7 +192,8 @@ class FieldRegistration:
             beside = d <= 0.5 * self.lanemap.stats.marking_width  # on the paint: the line's own normal
             direction = np.where(beside[:, None], normal, r / np.maximum(d, 1e-12)[:, None])
             e = np.einsum("ni,ni->n", direction, r)
-            band = self.settings.band
+            # the paint's own width lies across the line: a dash end's pull along it keeps its full length
+            band = self.settings.band * np.abs(np.einsum("ni,ni->n", direction, normal))
             on_paint = np.abs(e) < band
             e = np.where(on_paint, 0.0, e - np.copysign(band, e))  # the misfit beyond the paint's own width
             inlier = inside & (d < self.settings.gate)
