@@ -168,7 +168,7 @@ def extract_aerial_windows(window: WindowReader, info: MapInfo, cfg: AerialSetti
     mask, glare, yellow = (np.zeros((h, w), np.uint8) for _ in range(3))
     unknown, unseen = (np.zeros((h, w), bool) for _ in range(2))
     grid = list(blocks((h, w), block, halo))
-    read = ((window(wr.start, wr.stop, wc.start, wc.stop)) for wr, wc, _, _ in grid)
+    read = (window(wr.start, wr.stop, wc.start, wc.stop) for wr, wc, _, _ in grid)
     found = in_order(lambda win: _extract_window(*win, info.resolution, cfg), read)
     for (wr, wc, cr, cc), (m, g, u, wide, y) in zip(grid, found, strict=True):
         cols = slice(wc.start + cc.start, wc.start + cc.stop)

@@ -192,10 +192,12 @@ class FieldRegistration:
             beside = d <= 0.5 * self.lanemap.stats.marking_width  # on the paint: the line's own normal
             direction = np.where(beside[:, None], normal, r / np.maximum(d, 1e-12)[:, None])
             e = np.einsum("ni,ni->n", direction, r)
-            # the paint's own width lies across the line: a dash end's pull along it keeps its full length
-            band = self.settings.band * np.abs(np.einsum("ni,ni->n", direction, normal))
-            on_paint = np.abs(e) < band
-            e = np.where(on_paint, 0.0, e - np.copysign(band, e))  # the misfit beyond the paint's own width
+            on_paint = None
+            if self.settings.band > 0:
+                # the paint's own width lies across the line: a dash end's pull along it keeps its full length
+                band = self.settings.band * np.abs(np.einsum("ni,ni->n", direction, normal))
+                on_paint = np.abs(e) < band
+                e = np.where(on_paint, 0.0, e - np.copysign(band, e))  # the misfit beyond the paint's own width
             inlier = inside & (d < self.settings.gate)
             seen = self._recent.keep((points, classes, state.copy()), (g, direction, e, inlier, on_paint))
         g, direction, e, inlier, on_paint = seen
@@ -209,7 +211,8 @@ class FieldRegistration:
             for k in range(2):
                 dm = np.column_stack([c * jm[:, 0, k] - s * jm[:, 1, k], s * jm[:, 0, k] + c * jm[:, 1, k]])
                 jac[:, 3 + k] = np.einsum("ni,ni->n", direction, dm)
-        jac[on_paint] = 0.0
+        if on_paint is not None:
+            jac[on_paint] = 0.0
         return e, inlier, jac
 
     def observable_mount(
