@@ -19,7 +19,6 @@ Libraries run on the default recording only. The end-to-end rows are `app.run` w
 
 from __future__ import annotations
 
-import argparse
 import cProfile
 import pstats
 import tempfile
@@ -29,6 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
+from report import timing_parser
 
 from lanebench.app import _odometry_step, run
 from lanebench.config import compose
@@ -120,15 +120,12 @@ def end_to_end(dataset: list[str], localizer: str, frames: int, threads: int) ->
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=120)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser = timing_parser(__doc__, frames=120, repeats=3)
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
     parser.add_argument("--ks", nargs="+", type=int, default=list(KS))
     parser.add_argument("--folder", default="kidney", help="dataset=folder recording: a folder, or a built-in track name")
     parser.add_argument("--e2e-frames", type=int, default=300)
     parser.add_argument("--profile", type=int, default=0, help="also list the N costliest functions (default recording)")
-    parser.add_argument("--out", type=Path, default=None, help="also write the tables to this Markdown file")
     args = parser.parse_args()
     default_threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # the per-stage target is one core; the end-to-end runs get OpenCV's default back

@@ -13,14 +13,12 @@ OpenCV on one thread.
 
 from __future__ import annotations
 
-import argparse
 import statistics
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pandas as pd
-from report import load_average, publish, regenerate
+from report import load_average, publish, regenerate, timing_parser
 
 from lanebench.app import initial_pose
 from lanebench.config import compose
@@ -58,11 +56,7 @@ def median_ms(overrides: tuple[str, ...], mount: str, frames: list[FrameInput]) 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=200)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
-    args = parser.parse_args()
+    args = timing_parser(__doc__, frames=200, repeats=5).parse_args()
     cv2.setNumThreads(1)
     rows = []
     for name, overrides in RECORDINGS.items():

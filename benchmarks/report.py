@@ -2,8 +2,18 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 from pathlib import Path
+
+
+def timing_parser(doc: str, frames: int, repeats: int) -> argparse.ArgumentParser:
+    """The options every timing benchmark takes: how many frames, how many repeats (their median), and --out."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=frames)
+    parser.add_argument("--repeats", type=int, default=repeats)
+    parser.add_argument("--out", type=Path, default=None, help="also write the tables to this Markdown file")
+    return parser
 
 
 def load_average() -> str:

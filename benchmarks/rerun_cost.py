@@ -11,13 +11,12 @@ part of run.rrd (map cloud and aerial image, logged once) is shown apart from th
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import tempfile
 from pathlib import Path
 
 import pandas as pd
-from report import load_average, publish, regenerate
+from report import load_average, publish, regenerate, timing_parser
 
 from lanebench.app import run
 from lanebench.config import compose
@@ -35,11 +34,7 @@ def one_run(overrides: list[str], frames: int) -> tuple[float, int]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=200)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
-    args = parser.parse_args()
+    args = timing_parser(__doc__, frames=200, repeats=3).parse_args()
     static = one_run([], 1)[1]  # one frame: the static map plus one frame's worth
     rows = []
     for name, overrides in CASES:
