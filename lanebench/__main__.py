@@ -46,7 +46,7 @@ def _main(cfg: DictConfig) -> float | None:
             print(f"lanebench: {out_dir}: already complete for this config, skipped (same data; resume=false reruns it)")
             return finished.get("ate_m")
         (out_dir / "error.json").unlink(missing_ok=True)
-        result = run(cfg, out_dir, fingerprint=fingerprint)
+        result = run(cfg, out_dir, fingerprint=fingerprint, in_sweep=multirun)
     except KeyboardInterrupt:
         partial = out_dir / "per_frame.partial.csv"
         where = f"; the frames done so far are in {partial}" if partial.is_file() else ""

@@ -20,6 +20,7 @@ from omegaconf import DictConfig
 from tqdm import tqdm
 
 from lanebench.errors import ConfigError, require
+from lanebench.frame_cache import LIMIT_MB, FrameCache
 from lanebench.geometry import compose, relative, transform_points
 from lanebench.localizers import Estimate, FrameInput
 from lanebench.metrics import SuccessCriteria, frame_errors, mount_errors, summarize
@@ -135,10 +136,22 @@ def _odometry_step(rec: Recording, i: int) -> np.ndarray | None:
     return relative(rec.odometry.pose(i - 1), rec.odometry.pose(i))
 
 
-def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
+def frame_cache(cfg: DictConfig, rec: Recording, n_frames: int, in_sweep: bool) -> FrameCache | None:
+    """The cache of the first `n_frames` decoded frames `dataset.frame_cache` asks for (auto: in a sweep, whose
+    jobs share it), or None."""
+    wanted, directory = cfg.get("frame_cache", "auto"), cfg.get("cache_dir")
+    if not directory or not (wanted is True or (wanted == "auto" and in_sweep)):
+        return None
+    k = rec.camera.intrinsics
+    limit = float(cfg.get("frame_cache_mb", LIMIT_MB))
+    return FrameCache.of(Path(str(directory)).expanduser() / "frames", rec.frame_paths[:n_frames], k.height, k.width, limit)
+
+
+def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "", in_sweep: bool = False) -> RunOutputs:
     """Localize the configured recording; write per_frame.csv, metrics.json, TUM files, run.rrd.
 
-    metrics.json is written last and atomically: its presence means the run is complete.
+    metrics.json is written last and atomically: its presence means the run is complete. `in_sweep`: one job
+    of a multirun (`dataset.frame_cache=auto` shares the decoded frames with the other jobs).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     pipe = build_pipeline(cfg, progress=bool(cfg.logging.progress))
@@ -174,7 +187,8 @@ def run(cfg: DictConfig, out_dir: Path, *, fingerprint: str = "") -> RunOutputs:
     bar = tqdm(
         range(n_frames), desc=f"localizing {rec.name}", unit="frame", disable=not cfg.logging.progress, leave=False, smoothing=0
     )
-    images = rec.prefetched(n_frames)  # None: unreadable, truncated or wrongly sized (warned; dataset.strict=true raises)
+    # None: unreadable, truncated or wrongly sized (warned; dataset.strict=true raises)
+    images = rec.prefetched(n_frames, cache=frame_cache(cfg.dataset, rec, n_frames, in_sweep))
     try:
         for i, image in zip(bar, images, strict=True):
             t0 = time.perf_counter()

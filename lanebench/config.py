@@ -183,9 +183,14 @@ class DatasetSettings:
     cache_dir: str = ""
     max_frames: int | None = None  # only the first N frames
     strict: bool = False  # an unreadable frame stops the run instead of being flagged
+    frame_cache: bool | str = "auto"  # decoded frames shared by a sweep's jobs (lanebench.frame_cache)
+    frame_cache_mb: float = 4096.0  # all frame caches together; the oldest go first
 
     def __post_init__(self) -> None:
         require(self.max_frames is None or self.max_frames >= 1, "dataset.max_frames", f"must be >= 1, got {self.max_frames}")
+        choices = (True, False, "auto")
+        require(self.frame_cache in choices, "dataset.frame_cache", f"must be auto, true or false, got {self.frame_cache!r}")
+        require(self.frame_cache_mb >= 0, "dataset.frame_cache_mb", f"must be >= 0, got {self.frame_cache_mb}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -27,6 +27,9 @@ from lanebench.camera import Camera, Intrinsics, Mount
 from lanebench.camera_files import camera_fields
 from lanebench.errors import RecordingError, warn
 from lanebench.geotiff import is_tiff, map_placement, read_map
+
+if TYPE_CHECKING:
+    from lanebench.frame_cache import FrameCache
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEFLATE_MAX_RATIO = 1032  # zlib cannot compress more than this: a PNG declaring more pixel bytes is corrupt
@@ -145,17 +148,39 @@ class Recording:
             warn(f"{exc} (frame {i} flagged 'unreadable'; dataset.strict=true stops instead)")
             return None
 
-    def prefetched(self, n: int, depth: int = 4) -> Iterator[np.ndarray | None]:
+    def prefetched(self, n: int, depth: int = 4, cache: FrameCache | None = None) -> Iterator[np.ndarray | None]:
         """try_image(0), ..., try_image(n - 1) in order, read and decoded on one background thread up to `depth`
         frames ahead: OpenCV's decoder releases the GIL, so decoding overlaps the localization of earlier frames.
-        A strict run's RecordingError is raised here, at the frame it belongs to."""
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lanebench-reader") as pool:
-            pending = deque(pool.submit(self.try_image, i) for i in range(min(depth, n)))
-            for i in range(n):
-                image = pending.popleft().result()
-                if i + depth < n:
-                    pending.append(pool.submit(self.try_image, i + depth))
-                yield image
+        A strict run's RecordingError is raised here, at the frame it belongs to. With a `cache` of these n frames,
+        they come from it when it is complete, and this read fills it when it is not (lanebench.frame_cache)."""
+        cache = cache if cache is not None and cache.shape[0] == n else None
+        stored = cache.load() if cache is not None else None
+        writer = cache.writer() if cache is not None and stored is None else None
+        if stored is not None:
+            frames, bad = stored
+            unreadable = set(bad.tolist())  # read again from their files: warned, or raised when strict
+
+            def read(i: int) -> np.ndarray | None:
+                return self.try_image(i) if i in unreadable else np.array(frames[i])
+
+        elif writer is not None:
+
+            def read(i: int) -> np.ndarray | None:
+                return writer.put(i, self.try_image(i))
+
+        else:
+            read = self.try_image
+        try:
+            with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lanebench-reader") as pool:
+                pending = deque(pool.submit(read, i) for i in range(min(depth, n)))
+                for i in range(n):
+                    image = pending.popleft().result()
+                    if i + depth < n:
+                        pending.append(pool.submit(read, i + depth))
+                    yield image
+        finally:
+            if writer is not None:
+                writer.finish()  # in place if every frame was read, else dropped
 
     def blank_image(self) -> np.ndarray:
         """A black frame of the camera's size: what an unreadable frame shows in the logs."""

@@ -91,6 +91,8 @@ def test_non_finite_recording_numbers_are_refused(rec: Path, file: str, old: str
         ("logging.jpeg_quality=500", "logging.jpeg_quality", "within"),
         ("extractor.onboard.scale=fast", "extractor.onboard.scale", "auto"),
         ("+localizer.glare_from_contrast=maybe", "localizer.glare_from_contrast", "true or false"),
+        ("dataset.frame_cache=sometimes", "dataset.frame_cache", "auto, true or false"),
+        ("dataset.frame_cache_mb=-1", "dataset.frame_cache_mb", ">= 0"),
     ],
 )
 def test_every_config_value_is_type_checked_once(override: str, key: str, says: str) -> None:

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -27,13 +28,17 @@ def sweep(recording: Path, sweep_dir: Path, *extra: str, timeout: float = 300) -
 
 
 def test_joblib_sweep_aggregates_and_resumes(handmade_recording: Path, tmp_path: Path) -> None:
+    """...and its jobs share one cache of the decoded frames (dataset.frame_cache=auto is on in a sweep)."""
     sweep_dir = tmp_path / "sweep"
-    out = sweep(handmade_recording, sweep_dir, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    cache = f"dataset.cache_dir={tmp_path / 'cache'}"
+    out = sweep(handmade_recording, sweep_dir, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", cache)
     assert out.returncode == 0, out.stderr[-2000:]
+    stored = [p for p in (tmp_path / "cache" / "frames").iterdir() if not p.name.endswith(".bad.npy")]
+    assert len(stored) == 1 and np.load(stored[0], mmap_mode="r").shape == (12, 240, 320, 3)
     runs = pd.read_csv(sweep_dir / "runs.csv")
     assert sorted(runs["localizer.n_initial"]) == [1, 5] and (runs.status == "ok").all()
     assert (sweep_dir / "aggregate.md").read_text().count("\n") == 4  # header, rule, two rows
-    again = sweep(handmade_recording, sweep_dir, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    again = sweep(handmade_recording, sweep_dir, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", cache)
     assert again.returncode == 0 and again.stdout.count("already complete for this config, skipped") == 2
 
 

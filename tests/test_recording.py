@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from lanebench.errors import RecordingError
+from lanebench.frame_cache import FrameCache
 from lanebench.recording import Trajectory, load_recording, write_tum
 
 
@@ -114,3 +116,62 @@ def test_prefetched_frames_are_the_frames_in_order(handmade_recording: Path, tmp
     assert sum(1 for _, _ in zip(range(5), frames, strict=False)) == 5  # frames before the bad one arrive
     with pytest.raises(RecordingError, match=bad.name):
         next(frames)
+
+
+def test_frame_cache_is_filled_by_a_whole_read_and_then_replaces_decoding(handmade_recording: Path, tmp_path: Path) -> None:
+    """The first read of the frames stores them; the next read gets the same frames from the cache (a frame file
+    overwritten in place with the same size and time is still served as cached); a bad frame stays flagged."""
+    root = copy(handmade_recording, tmp_path)
+    rec = load_recording(root)
+    bad = sorted((root / "frames").iterdir())[5]
+    bad.write_bytes(bad.read_bytes()[:100])  # truncated
+    k = rec.camera.intrinsics
+    cache = FrameCache.of(tmp_path / "frames", rec.frame_paths, k.height, k.width)
+    first = list(rec.prefetched(len(rec), cache=cache))
+    assert cache.path.is_file() and cache.load() is not None
+    assert np.array_equal(np.load(cache.bad_path), [5])
+    decoded = rec.image(2)
+    good = sorted((root / "frames").iterdir())[2]
+    stat = good.stat()
+    good.write_bytes(b"\xff" * stat.st_size)  # same size ...
+    os.utime(good, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # ... and time: the cache cannot tell
+    again = list(rec.prefetched(len(rec), cache=cache))
+    assert np.array_equal(again[2], decoded)  # from the cache, not the (now undecodable) file
+    assert [g is None for g in again] == [g is None for g in first] == [i == 5 for i in range(len(rec))]
+    assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True) if a is not None)
+    rec.strict = True  # a cached bad frame is read again from its file: strict still stops at it
+    with pytest.raises(RecordingError, match=bad.name):
+        list(rec.prefetched(len(rec), cache=cache))
+
+
+def test_frame_cache_keeps_nothing_of_an_interrupted_read_and_follows_the_files(handmade_recording: Path, tmp_path: Path) -> None:
+    root = copy(handmade_recording, tmp_path)
+    rec = load_recording(root)
+    k = rec.camera.intrinsics
+    directory = tmp_path / "frames"
+    cache = FrameCache.of(directory, rec.frame_paths, k.height, k.width)
+    frames = rec.prefetched(len(rec), cache=cache)
+    next(frames), next(frames)
+    frames.close()  # interrupted
+    assert cache.load() is None and not list(directory.iterdir())
+    list(rec.prefetched(len(rec), cache=cache))
+    assert cache.load() is not None
+    frame = rec.frame_paths[0]
+    frame.write_bytes(frame.read_bytes() + b"\0")  # a changed frame is another cache
+    assert FrameCache.of(directory, rec.frame_paths, k.height, k.width).path != cache.path
+    assert FrameCache.of(directory, rec.frame_paths[:4], k.height, k.width).path != cache.path
+    small = FrameCache.of(directory, rec.frame_paths, k.height, k.width, limit_mb=cache.megabytes / 2)
+    assert small.writer() is None  # over the limit: not cached, read as usual
+
+
+def test_frame_caches_past_the_limit_remove_the_oldest(handmade_recording: Path, tmp_path: Path) -> None:
+    rec = load_recording(handmade_recording)
+    k = rec.camera.intrinsics
+    directory = tmp_path / "frames"
+    one = FrameCache.of(directory, rec.frame_paths[:4], k.height, k.width)
+    limit = 2.0 * one.megabytes
+    caches = [FrameCache.of(directory, rec.frame_paths[:n], k.height, k.width, limit_mb=limit) for n in (4, 3, 2)]
+    for cache in caches:
+        list(rec.prefetched(cache.shape[0], cache=cache))
+    assert caches[0].load() is None  # 4 + 3 + 2 frames > 2 x 4: the oldest went
+    assert caches[1].load() is not None and caches[2].load() is not None
