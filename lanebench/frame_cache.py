@@ -3,9 +3,11 @@
 Every job of a sweep reads the same recording, and each would decode every JPEG / PNG again (about 1.4 ms a
 640x480 JPEG: a sixth of a paper-localizer frame, work a second worker repeats instead of sharing). The first
 job that reads them also writes the frames it reads, as decoded, to <cache_dir>/frames/<key>.npy (key: those
-frames' paths, sizes and modification times, and the camera's image size); the jobs after it memory-map that
-file, and the OS keeps one copy of its pages for all of them. The file is written under a temporary name and
-renamed when every frame is in, so that no job reads half a cache; frames that could not be decoded are listed
+frames' paths, sizes and modification times, and the camera's image size); the jobs after it read each frame
+from that file with one read call (0.04 ms against 1.4 ms to decode), and the OS keeps one copy of its pages for
+all of them. The file is written under a temporary name and
+renamed when every frame is in, so that no job reads half a cache (a job that starts while another writes it
+decodes without writing); frames that could not be decoded are listed
 beside it and read (and reported) again from their files. Past `limit_mb` of caches the oldest are removed.
 """
 
@@ -16,6 +18,7 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -49,14 +52,18 @@ class FrameCache:
     def megabytes(self) -> float:
         return float(np.prod(self.shape)) / 2**20
 
-    def load(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """(read-only memory map of the frames, indices of the undecodable ones), or None if no complete cache."""
+    def load(self) -> StoredFrames | None:
+        """The complete cache opened for reading, or None if there is none (or it is not this recording's shape)."""
         try:
-            frames = np.load(self.path, mmap_mode="r")
+            frames = np.load(self.path, mmap_mode="r")  # the header: shape, dtype and where the pixels start
             bad = np.load(self.bad_path)
+            fh = self.path.open("rb")
         except (OSError, ValueError, EOFError):
             return None
-        return (frames, bad) if frames.shape == self.shape and frames.dtype == np.uint8 else None
+        if frames.shape != self.shape or frames.dtype != np.uint8:
+            fh.close()
+            return None
+        return StoredFrames(fh, int(frames.offset), self.shape[1:], frozenset(int(i) for i in bad))
 
     def writer(self) -> CacheWriter | None:
         """A writer for this cache, or None when it would not fit (`limit_mb`, or the disk's free space)."""
@@ -66,7 +73,7 @@ class FrameCache:
             free_mb = shutil.disk_usage(directory).free / 2**20
         except OSError:
             return None
-        if self.megabytes > self.limit_mb or self.megabytes > 0.5 * free_mb:
+        if self.megabytes > self.limit_mb or self.megabytes > 0.5 * free_mb or self._being_written():
             return None
         self._make_room(directory)
         tmp = self.path.with_name(f".{self.path.stem}.{os.getpid()}.tmp.npy")
@@ -75,6 +82,16 @@ class FrameCache:
         except OSError:
             tmp.unlink(missing_ok=True)
             return None
+
+    def _being_written(self) -> bool:
+        """Whether a live process is writing this cache now (two jobs that start together: the second just decodes);
+        the temporary files of writers that died are removed."""
+        for tmp in self.path.parent.glob(f".{self.path.stem}.*.tmp.npy"):
+            pid = tmp.name.split(".")[-3]
+            if pid.isdigit() and _alive(int(pid)):
+                return True
+            tmp.unlink(missing_ok=True)
+        return False
 
     def _make_room(self, directory: Path) -> None:
         """Remove the oldest complete caches until this one fits within `limit_mb` beside the rest."""
@@ -86,6 +103,27 @@ class FrameCache:
             total -= _size(old) / 2**20
             old.unlink(missing_ok=True)
             old.with_suffix(".bad.npy").unlink(missing_ok=True)
+
+
+@dataclass
+class StoredFrames:
+    """A complete cache open for reading: frame i is one read at `offset` + i frame sizes (no decoding, no mapping)."""
+
+    fh: BinaryIO
+    offset: int
+    frame_shape: tuple[int, int, int]
+    bad: frozenset[int]  # frames that could not be decoded when the cache was written
+
+    def read(self, i: int) -> np.ndarray:
+        image = np.empty(self.frame_shape, np.uint8)
+        size = image.nbytes
+        self.fh.seek(self.offset + i * size)
+        if self.fh.readinto(memoryview(image).cast("B")) != size:
+            raise OSError(f"{self.fh.name}: frame {i} is cut short")
+        return image
+
+    def close(self) -> None:
+        self.fh.close()
 
 
 @dataclass
@@ -125,6 +163,16 @@ class CacheWriter:
             del self.frames
             if not complete:
                 self.tmp.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # exists, another user's
+        return True
+    return True
 
 
 def _mtime(path: Path) -> float:

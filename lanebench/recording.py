@@ -157,11 +157,9 @@ class Recording:
         stored = cache.load() if cache is not None else None
         writer = cache.writer() if cache is not None and stored is None else None
         if stored is not None:
-            frames, bad = stored
-            unreadable = set(bad.tolist())  # read again from their files: warned, or raised when strict
 
-            def read(i: int) -> np.ndarray | None:
-                return self.try_image(i) if i in unreadable else np.array(frames[i])
+            def read(i: int) -> np.ndarray | None:  # an undecodable frame is read again: warned, or raised when strict
+                return self.try_image(i) if i in stored.bad else stored.read(i)
 
         elif writer is not None:
 
@@ -181,6 +179,8 @@ class Recording:
         finally:
             if writer is not None:
                 writer.finish()  # in place if every frame was read, else dropped
+            if stored is not None:
+                stored.close()
 
     def blank_image(self) -> np.ndarray:
         """A black frame of the camera's size: what an unreadable frame shows in the logs."""

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -118,6 +120,14 @@ def test_prefetched_frames_are_the_frames_in_order(handmade_recording: Path, tmp
         next(frames)
 
 
+def complete(cache: FrameCache) -> bool:
+    """Whether the cache holds all its frames (opened and closed again)."""
+    stored = cache.load()
+    if stored is not None:
+        stored.close()
+    return stored is not None
+
+
 def test_frame_cache_is_filled_by_a_whole_read_and_then_replaces_decoding(handmade_recording: Path, tmp_path: Path) -> None:
     """The first read of the frames stores them; the next read gets the same frames from the cache (a frame file
     overwritten in place with the same size and time is still served as cached); a bad frame stays flagged."""
@@ -128,7 +138,7 @@ def test_frame_cache_is_filled_by_a_whole_read_and_then_replaces_decoding(handma
     k = rec.camera.intrinsics
     cache = FrameCache.of(tmp_path / "frames", rec.frame_paths, k.height, k.width)
     first = list(rec.prefetched(len(rec), cache=cache))
-    assert cache.path.is_file() and cache.load() is not None
+    assert cache.path.is_file() and complete(cache)
     assert np.array_equal(np.load(cache.bad_path), [5])
     decoded = rec.image(2)
     good = sorted((root / "frames").iterdir())[2]
@@ -153,15 +163,21 @@ def test_frame_cache_keeps_nothing_of_an_interrupted_read_and_follows_the_files(
     frames = rec.prefetched(len(rec), cache=cache)
     next(frames), next(frames)
     frames.close()  # interrupted
-    assert cache.load() is None and not list(directory.iterdir())
+    assert not complete(cache) and not list(directory.iterdir())
     list(rec.prefetched(len(rec), cache=cache))
-    assert cache.load() is not None
+    assert complete(cache)
     frame = rec.frame_paths[0]
     frame.write_bytes(frame.read_bytes() + b"\0")  # a changed frame is another cache
     assert FrameCache.of(directory, rec.frame_paths, k.height, k.width).path != cache.path
     assert FrameCache.of(directory, rec.frame_paths[:4], k.height, k.width).path != cache.path
     small = FrameCache.of(directory, rec.frame_paths, k.height, k.width, limit_mb=cache.megabytes / 2)
     assert small.writer() is None  # over the limit: not cached, read as usual
+    other = FrameCache.of(directory, rec.frame_paths[:3], k.height, k.width)
+    writing = other.writer()  # this process writes it ...
+    assert writing is not None and other.writer() is None  # ... so a second job would only decode
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    writing.tmp.rename(writing.tmp.with_name(writing.tmp.name.replace(f".{os.getpid()}.", f".{dead.stdout.strip()}.")))
+    assert other.writer() is not None  # a dead writer's file is no obstacle (and is removed)
 
 
 def test_frame_caches_past_the_limit_remove_the_oldest(handmade_recording: Path, tmp_path: Path) -> None:
@@ -173,5 +189,5 @@ def test_frame_caches_past_the_limit_remove_the_oldest(handmade_recording: Path,
     caches = [FrameCache.of(directory, rec.frame_paths[:n], k.height, k.width, limit_mb=limit) for n in (4, 3, 2)]
     for cache in caches:
         list(rec.prefetched(cache.shape[0], cache=cache))
-    assert caches[0].load() is None  # 4 + 3 + 2 frames > 2 x 4: the oldest went
-    assert caches[1].load() is not None and caches[2].load() is not None
+    assert not complete(caches[0])  # 4 + 3 + 2 frames > 2 x 4: the oldest went
+    assert complete(caches[1]) and complete(caches[2])
