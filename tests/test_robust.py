@@ -547,7 +547,7 @@ def test_a_texture_step_gives_constant_velocity_its_twist_before_any_estimate() 
     model = MotionModel(Motion.CONSTANT_VELOCITY, MotionNoise(), noise)
     dt, step = 1 / 30, np.array([0.0167, 0.0, np.radians(0.84)])
     model.observe(0.0, np.zeros(3), np.eye(3) * 1e-6)
-    predicted, _ = model.predict(np.zeros(3), np.eye(3) * 1e-6, dt, None, TextureStep(step, np.eye(3) * 1e-10))
+    predicted, _ = model.predict(np.zeros(3), np.eye(3) * 1e-6, dt, None, TextureStep(step, np.eye(3) * 1e-10, dt))
     assert np.allclose(predicted, compose_pose(np.zeros(3), step), atol=1e-6)
     assert np.allclose(model.velocity, step / dt, rtol=1e-3)
     model.observe(dt, predicted, np.eye(3) * 1e-6)
@@ -556,8 +556,36 @@ def test_a_texture_step_gives_constant_velocity_its_twist_before_any_estimate() 
     bev = np.zeros((*spec.shape, 3), np.uint8)
     frame = FrameInput(2, 2 * dt, SimpleNamespace(bev=bev), None)
     motion = BevMotion(spec, np.ones(spec.shape, bool))
-    assert model.texture_step(motion, bev, frame) is None
-    assert model.texture_step(motion, bev, frame, degenerate=True) is not None
+    assert model.texture_step(motion, [(dt, bev)], frame) is None
+    assert model.texture_step(motion, [(dt, bev)], frame, degenerate=True) is not None
+
+
+def test_the_texture_step_spans_a_few_of_the_textures_scale_and_refuses_an_impossible_one() -> None:
+    """At a known speed the step is measured from the oldest view the floor has moved at most two texture scales
+    since (`BevMotion.baseline`: 4 cm here, two frames at 0.5 m/s and 30 fps), and found to within a BEV pixel;
+    a step the twist's covariance calls impossible (a correlation locked on the wrong peak) leaves the twist as it is."""
+    spec = BevSpec()
+    rng = np.random.default_rng(1)
+    cell = 0.0025
+    ground = cv2.GaussianBlur(rng.uniform(0, 255, (1600, 1600)).astype(np.float32), (0, 0), 1.5).astype(np.uint8)
+    motion = BevMotion(spec, np.ones(spec.shape, bool))
+    assert motion.baseline(0.5, 0.0) == pytest.approx(2 * motion.texture_px * spec.resolution / 0.5)
+    noise = MotionNoise(trans_per_m=0.1, rot_per_rad=0.1, rot_per_m=0.05, trans_per_s=0.1, rot_per_s=2.0, start_speed=1.0)
+    model = MotionModel(Motion.CONSTANT_VELOCITY, MotionNoise(), noise)
+    dt, speed = 1 / 30, 0.5
+    poses = [np.array([-0.8 + speed * dt * k, 0.1, 0.0]) for k in range(6)]
+    for k in range(5):  # a twist corrected by estimates on the truth
+        model.predict(poses[k - 1] if k else poses[0], np.eye(3) * 1e-6, k * dt, None)
+        model.observe(k * dt, poses[k], np.eye(3) * 1e-6)
+    views = [(k * dt, _bev_of(ground, poses[k], spec, cell)) for k in range(5)]
+    frame = FrameInput(5, 5 * dt, SimpleNamespace(bev=_bev_of(ground, poses[5], spec, cell)), None)
+    texture = model.texture_step(motion, views, frame, degenerate=True)
+    assert texture is not None and texture.interval == pytest.approx(2 * dt)
+    assert np.hypot(*(texture.step[:2] - relative(poses[3], poses[5])[:2])) < spec.resolution
+    before = model.velocity
+    wrong = TextureStep(np.array([0.2, 0.0, 0.0]), texture.covariance, texture.interval)  # 3 m/s
+    model.predict(poses[4], np.eye(3) * 1e-6, 5 * dt, None, wrong)
+    assert np.array_equal(model.velocity, before)
 
 
 def test_paint_band_hardly_rewards_a_narrower_band() -> None:

@@ -18,6 +18,8 @@ import numpy as np
 from lanebench.camera import BevSpec
 from lanebench.recent import Recent
 
+VIEWS_KEPT = 32  # earlier frames' BEVs a tracker keeps for the texture step (`BevMotion.baseline` picks one)
+
 
 @dataclass
 class BevMotion:
@@ -71,6 +73,16 @@ class BevMotion:
     def heading_spacing(self) -> float:
         """Heading between the full-resolution search's candidates (radians): two BEV pixels at the view's far corner."""
         return 2.0 * self.spec.resolution / self.reach
+
+    def baseline(self, speed: float, turn_rate: float) -> float:
+        """Seconds of driving the texture step is measured over at this speed (m/s) and turn rate (rad/s): as long as
+        the floor moves at most two of the texture's scale (`texture_px`) and turns at most half of `max_turn`.
+        Over a longer interval a wobbling camera's pitch changes more between the two views, which scales one
+        against the other (the step's error grows with it: rectangle, 0.7 degree wobble, 30 fps: 1.0, 1.9, 3.4 and
+        5.4 mm over 1, 2, 4 and 8 frames; 0.2 mm at any interval without wobble); over a shorter one the same error
+        is a larger error of the speed."""
+        reach = 2.0 * self.texture_px * self.spec.resolution
+        return float(min(reach / speed if speed > 0 else np.inf, 0.5 * self.max_turn / turn_rate if turn_rate > 0 else np.inf))
 
     @property
     def max_turn(self) -> float:

@@ -25,6 +25,7 @@ covariance that of the whole mixture (weights exp(-excess)).
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -32,6 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.stats import norm
 
+from lanebench.features.bev_motion import VIEWS_KEPT
 from lanebench.features.segment import grid_downsample
 from lanebench.geometry import rms_distance, transform_points, wrap_angle
 from lanebench.localizers.base import Estimate, FrameInput, ViewData, covariance_columns
@@ -95,7 +97,7 @@ class HypothesisSet:
     searches: int = 0
     search_time_s: float = 0.0
     rate: DetectionRate = field(default_factory=DetectionRate)  # the camera's detection of map paint, measured
-    _previous_bev: np.ndarray | None = None
+    _views: deque[tuple[float, np.ndarray]] = field(default_factory=lambda: deque(maxlen=VIEWS_KEPT))  # earlier BEVs
 
     @property
     def probability(self) -> float:
@@ -308,13 +310,13 @@ class HypothesisSet:
             return self._report(frame, np.zeros((0, 2)), "unreadable", t0), None
         pts, cls = loc.measurement(feats, None)[:2]
         if len(pts) < loc.settings.min_source_points:
-            self._previous_bev = feats.bev
+            self._views.append((frame.timestamp, feats.bev))
             return self._report(frame, pts, "searching", t0), None
         if not self.tracks:
             self._start(pts, cls, frame.timestamp)
         else:
             # every track's twist is as known as the others' (all started together): one texture step for all
-            texture = self.tracks[0].motion.texture_step(loc.bev_motion, self._previous_bev, frame)
+            texture = self.tracks[0].motion.texture_step(loc.bev_motion, self._views, frame)
             alive, fits = [], []
             for t in self.tracks:
                 f = self._track_fit(t, pts, cls, frame, texture, dt)
@@ -326,7 +328,7 @@ class HypothesisSet:
                 t.motion.observe(frame.timestamp, f.fit.pose, f.fit.covariance[:3, :3])
                 self._update_mount(f, t.mount, pts, cls)
             self.tracks = self._merge(alive)
-        self._previous_bev = feats.bev
+        self._views.append((frame.timestamp, feats.bev))
         if not self.tracks:  # nothing fits: search the whole map again on the next frame
             self.window = None
             return self._report(frame, pts, "searching", t0), None

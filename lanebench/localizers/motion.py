@@ -11,11 +11,13 @@ the step itself cannot show (a start, a stop).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from enum import StrEnum
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.stats import chi2
 
 from lanebench.errors import require
 from lanebench.geometry import compose, wrap_angle
@@ -23,6 +25,8 @@ from lanebench.localizers.base import CALIBRATION_COLUMNS, FrameInput
 
 if TYPE_CHECKING:
     from lanebench.features.bev_motion import BevMotion
+
+TEXTURE_GATE = float(chi2.ppf(0.999, 3))  # squared Mahalanobis innovation of a texture step taken as possible
 
 
 class Motion(StrEnum):
@@ -102,13 +106,20 @@ class _Learnt:
         self.cov = p_vv - gain @ p_pv + gain @ cov @ gain.T
         self.cross = cov @ gain.T
 
-    def measure(self, m: TextureStep, dt: float) -> None:
-        """Kalman update by the floor texture's step over `dt`, a direct measurement of the twist times `dt`."""
-        gain = self.cov * dt @ np.linalg.inv(dt**2 * self.cov + m.covariance)
-        self.mean = self.mean + gain @ (m.step - dt * self.mean)
+    def measure(self, m: TextureStep, dt: float) -> bool:
+        """Kalman update by the floor texture's step over `dt`, a direct measurement of the twist times `dt`, unless
+        the twist says it is impossible (the innovation beyond TEXTURE_GATE: a correlation that locked on the
+        wrong peak); True if taken."""
+        innovation = m.step - dt * self.mean
+        s_inv = np.linalg.inv(dt**2 * self.cov + m.covariance)
+        if float(innovation @ s_inv @ innovation) > TEXTURE_GATE:
+            return False
+        gain = self.cov * dt @ s_inv
+        self.mean = self.mean + gain @ innovation
         kept = np.eye(len(self.mean)) - dt * gain
         self.cov = kept @ self.cov
         self.cross = self.cross @ kept.T
+        return True
 
 
 @dataclass(frozen=True)
@@ -117,6 +128,7 @@ class TextureStep:
 
     step: np.ndarray  # (3,) dx, dy, dyaw in the earlier frame
     covariance: np.ndarray  # (3, 3)
+    interval: float  # seconds between the two frames
 
 
 @dataclass(frozen=True)
@@ -217,23 +229,31 @@ class MotionModel:
             self._prediction = replace(pred, joint=pred.joint * factor)
 
     def texture_step(
-        self, bev_motion: BevMotion, previous_bev: np.ndarray | None, frame: FrameInput, degenerate: bool = False
+        self, bev_motion: BevMotion, views: Sequence[tuple[float, np.ndarray]], frame: FrameInput, degenerate: bool = False
     ) -> TextureStep | None:
-        """The floor texture's step since the last estimate for `predict`, when this frame's prediction is constant
-        velocity and either no twist has been corrected yet or the last frame left some direction of the pose to the
-        prior (`degenerate`); else None. Its heading change is searched within three sigma of the twist's turn over
-        the frame interval. Where the markings leave the slide along a single arc free, the twist alone carried it:
+        """The floor texture's step for `predict`, when this frame's prediction is constant velocity and either no
+        twist has been corrected yet or the last frame left some direction of the pose to the prior (`degenerate`);
+        else None. `views`: earlier frames' (timestamp, BEV), oldest first; the step is measured from the oldest
+        one the twist says is still near enough (`BevMotion.baseline`), so that the same two pixels of error are
+        a smaller error of the twist. Its heading change is searched within three sigma of the twist's turn over
+        that interval. Where the markings leave the slide along a single arc free, the twist alone carried it:
         the unseen trefoil at 30 fps ran 2.2 degrees of heading off in a bend (98.1 % of its lap within 5 cm / 2
         degrees). Measured on every frame instead, the texture's speed lost laps (the rectangle at 10 fps: 100 ->
         92.5 %; its bends approached at a biased speed)."""
-        dt = frame.timestamp - self._last_t if self._last_t is not None else 0.0
         kind = self.resolve(frame.odometry_step is not None)
         wanted = degenerate or not self.knows_velocity
-        if kind != Motion.CONSTANT_VELOCITY or not wanted or previous_bev is None or frame.features is None or dt <= 0:
+        if kind != Motion.CONSTANT_VELOCITY or not wanted or not views or frame.features is None:
             return None
-        radius = 3.0 * float(np.sqrt(self._twist.cov[2, 2])) * dt
-        step, _ = bev_motion.step(previous_bev, frame.features.bev, float(self._twist.mean[2]) * dt, radius)
-        return TextureStep(step, bev_motion.step_covariance)
+        v = self._twist.mean
+        reach = bev_motion.baseline(float(np.hypot(v[0], v[1])), abs(float(v[2]))) if self.knows_velocity else 0.0
+        times = [t for t, _ in views]
+        j = next((k for k, t in enumerate(times) if frame.timestamp - t <= reach), len(times) - 1)
+        interval = frame.timestamp - times[j]
+        if interval <= 0:
+            return None
+        radius = 3.0 * float(np.sqrt(self._twist.cov[2, 2])) * interval
+        step, _ = bev_motion.step(views[j][1], frame.features.bev, float(v[2]) * interval, radius)
+        return TextureStep(step, bev_motion.step_covariance, interval)
 
     def predict(
         self,
@@ -258,8 +278,8 @@ class MotionModel:
         if kind == Motion.NONE:
             zero = np.zeros(3)
             return propagate(pose, cov, zero, step_covariance(zero, dt, self.velocity_noise))
-        if texture is not None and dt > 0.0:
-            self._twist.measure(texture, dt)
+        if texture is not None:
+            self._twist.measure(texture, texture.interval)
         return self._predict_velocity(np.asarray(pose, dtype=np.float64), np.asarray(cov, dtype=np.float64), timestamp, dt)
 
     def _predict_odometry(

@@ -30,6 +30,7 @@ else `lost` (fit fraction), `degenerate` (weakest direction beyond a marking wid
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -39,7 +40,7 @@ from scipy.stats import norm
 
 from lanebench.errors import require
 from lanebench.features.aerial import UnknownRegions
-from lanebench.features.bev_motion import BevMotion
+from lanebench.features.bev_motion import VIEWS_KEPT, BevMotion
 from lanebench.features.line_classes import edge_band
 from lanebench.features.mount import MountModel
 from lanebench.features.onboard import OnboardExtractor
@@ -286,7 +287,7 @@ class ParticleFilter:
         self._degenerate = False  # the last frame left some direction of the pose to the prior
         self._lost_run = 0  # consecutive frames whose mode lost its markings
         self._last_t: float | None = None
-        self._previous_bev: np.ndarray | None = None
+        self._views: deque[tuple[float, np.ndarray]] = deque(maxlen=VIEWS_KEPT)  # earlier frames' BEVs
         self._w_slow: float | None = None
         self._w_fast: float | None = None
         self._counts: list[int] = []
@@ -329,7 +330,7 @@ class ParticleFilter:
         and after a degenerate frame, as the robust tracker does (the rectangle's lap at 10 fps: 90.9 -> 98.4 %)."""
         base = self._estimate if self._estimate is not None else np.zeros(3)  # the motion filter's last estimate
         has_odometry = frame.odometry_step is not None
-        texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame, self._degenerate)
+        texture = self.motion.texture_step(self.bev_motion, self._views, frame, self._degenerate)
         predicted, cov_pred = self.motion.predict(base, self._estimate_cov, frame.timestamp, frame.odometry_step, texture)
         self._predicted_cov = cov_pred
         step = relative(base, predicted)
@@ -445,7 +446,8 @@ class ParticleFilter:
             self._predict(frame)
         self._first = False
         self._last_t = frame.timestamp
-        self._previous_bev = frame.features.bev if frame.features is not None else None
+        if frame.features is not None:
+            self._views.append((frame.timestamp, frame.features.bev))
         prior_mode = self.mode(self._in_mode) if self._in_mode.any() else None
         predicted = prior_mode.mean if prior_mode is not None else self.mode().mean
         if frame.features is None:

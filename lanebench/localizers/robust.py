@@ -14,6 +14,7 @@ normalised innovation and the covariance.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -23,7 +24,7 @@ from scipy.special import gammaincinv
 
 from lanebench.errors import require
 from lanebench.features.aerial import UnknownRegions
-from lanebench.features.bev_motion import BevMotion
+from lanebench.features.bev_motion import VIEWS_KEPT, BevMotion
 from lanebench.features.line_classes import classify_pixels, edge_band
 from lanebench.features.mount import MountModel
 from lanebench.features.onboard import OnboardExtractor
@@ -186,7 +187,7 @@ class RobustLocalizer:
         self._first = True
         self._degenerate = False  # the last frame left some direction of the pose to the prior
         self._last_t: float | None = None
-        self._previous_bev: np.ndarray | None = None
+        self._views: deque[tuple[float, np.ndarray]] = deque(maxlen=VIEWS_KEPT)  # earlier frames' BEVs
         self.motion.reset()
 
     # ------------------------------------------------------------------ per frame
@@ -246,7 +247,7 @@ class RobustLocalizer:
         if self._first:
             predicted, cov_pred = self._pose.copy(), self._cov.copy()
         else:
-            texture = self.motion.texture_step(self.bev_motion, self._previous_bev, frame, self._degenerate)
+            texture = self.motion.texture_step(self.bev_motion, self._views, frame, self._degenerate)
             predicted, cov_pred = self.motion.predict(self._pose, self._cov, frame.timestamp, frame.odometry_step, texture)
             self._resolved = self.motion.resolve(frame.odometry_step is not None)
         self._first = False
@@ -302,7 +303,7 @@ class RobustLocalizer:
         pinned = self.field.observable_mount(pts, cls, fits[0].state, weak) if seen is not None else None
         self.mount_filter.update_from(prior, fits[0], seen, pinned)
         self.motion.observe(frame.timestamp, best.pose, cov)
-        self._previous_bev = frame.features.bev
+        self._views.append((frame.timestamp, frame.features.bev))
         numbers = {
             "nn_rmse_m": best.rms,
             "inlier_rmse_m": best.rms,
@@ -401,7 +402,7 @@ class RobustLocalizer:
             return est
         self._pose, self._cov, self.motion, self._first = winner.pose.copy(), winner.cov.copy(), winner.motion, False
         self.mount_filter = winner.mount
-        self._previous_bev = frame.features.bev
+        self._views.append((frame.timestamp, frame.features.bev))
         lever = rms_distance(est.view.source_vehicle)
         est.status = self._health(winner.fit, winner.cov, 0.0, weakest_std(winner.fit.information, lever))
         self._fit_ok = winner.fit.inlier_fraction if est.status != "lost" else 0.0
