@@ -95,7 +95,8 @@ class FrameCache:
 
     def _make_room(self, directory: Path) -> None:
         """Remove the oldest complete caches until this one fits within `limit_mb` beside the rest."""
-        caches = sorted((p for p in directory.glob("*.npy") if not p.name.endswith(".bad.npy")), key=_mtime)
+        stored = (p for p in directory.glob("*.npy") if not p.name.startswith(".") and not p.name.endswith(".bad.npy"))
+        caches = sorted(stored, key=_mtime)  # complete caches only: another job's file in the writing is not ours to remove
         total = sum(_size(p) for p in caches) / 2**20
         for old in caches:
             if total + self.megabytes <= self.limit_mb:

@@ -191,3 +191,8 @@ def test_frame_caches_past_the_limit_remove_the_oldest(handmade_recording: Path,
         list(rec.prefetched(cache.shape[0], cache=cache))
     assert not complete(caches[0])  # 4 + 3 + 2 frames > 2 x 4: the oldest went
     assert complete(caches[1]) and complete(caches[2])
+    writing = FrameCache.of(directory, rec.frame_paths[:1], k.height, k.width, limit_mb=limit).writer()
+    assert writing is not None
+    os.utime(writing.tmp, (0, 0))  # the oldest file there
+    FrameCache.of(directory, rec.frame_paths[:5], k.height, k.width, limit_mb=limit).writer()  # makes room ...
+    assert writing.tmp.is_file()  # ... among complete caches only: a file still being written stays
