@@ -30,6 +30,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from lanebench.app import frame_cache
 from lanebench.config import compose
 from lanebench.datasets import load_dataset
 from lanebench.frame_cache import FrameCache
@@ -85,9 +86,8 @@ def main() -> None:
     args = parser.parse_args()
     cfg = compose([f"dataset.max_frames={args.frames}"])
     rec = load_dataset(cfg.dataset, progress=False)  # generation is not timed
-    k = rec.camera.intrinsics
-    frames_dir = Path(str(cfg.dataset.cache_dir)).expanduser() / "frames"
-    cache = FrameCache.of(frames_dir, rec.frame_paths[: args.frames], k.height, k.width)
+    cache = frame_cache(cfg.dataset, rec, args.frames, in_sweep=True)  # the one the sweep's jobs use
+    assert cache is not None, "the frame cache needs dataset.cache_dir"
     rows = []
     for rep in range(args.repeats):
         for mode in MODES:  # cold right before warm: the warm sweeps read what the cold ones stored

@@ -17,6 +17,7 @@ from typing import Any, TypeVar
 from omegaconf import Container, DictConfig, OmegaConf
 
 from lanebench.errors import ConfigError, require
+from lanebench.frame_cache import LIMIT_MB
 from lanebench.lanemap import check_colours
 from lanebench.recording import recording_fingerprint
 
@@ -184,7 +185,7 @@ class DatasetSettings:
     max_frames: int | None = None  # only the first N frames
     strict: bool = False  # an unreadable frame stops the run instead of being flagged
     frame_cache: bool | str = "auto"  # decoded frames shared by a sweep's jobs (lanebench.frame_cache)
-    frame_cache_mb: float = 4096.0  # all frame caches together; the oldest go first
+    frame_cache_mb: float = LIMIT_MB  # all frame caches together; the oldest go first
 
     def __post_init__(self) -> None:
         require(self.max_frames is None or self.max_frames >= 1, "dataset.max_frames", f"must be >= 1, got {self.max_frames}")

@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
@@ -94,14 +94,22 @@ class FrameCache:
         return False
 
     def _make_room(self, directory: Path) -> None:
-        """Remove the oldest complete caches until this one fits within `limit_mb` beside the rest."""
-        stored = (p for p in directory.glob("*.npy") if not p.name.startswith(".") and not p.name.endswith(".bad.npy"))
-        caches = sorted(stored, key=_mtime)  # complete caches only: another job's file in the writing is not ours to remove
-        total = sum(_size(p) for p in caches) / 2**20
-        for old in caches:
+        """Remove the oldest complete caches until this one fits within `limit_mb` beside the rest (another job's
+        file still being written is not ours to remove)."""
+        caches = []
+        for path in directory.glob("*.npy"):
+            if path.name.startswith(".") or path.name.endswith(".bad.npy"):
+                continue
+            try:
+                caches.append((path.stat(), path))
+            except OSError:  # removed meanwhile
+                continue
+        caches.sort(key=lambda entry: entry[0].st_mtime)
+        total = sum(stat.st_size for stat, _ in caches) / 2**20
+        for stat, old in caches:
             if total + self.megabytes <= self.limit_mb:
                 break
-            total -= _size(old) / 2**20
+            total -= stat.st_size / 2**20
             old.unlink(missing_ok=True)
             old.with_suffix(".bad.npy").unlink(missing_ok=True)
 
@@ -134,14 +142,12 @@ class CacheWriter:
     cache: FrameCache
     tmp: Path
     frames: np.ndarray
-    written: int = 0
-
-    def __post_init__(self) -> None:
-        self._bad: list[int] = []
+    written: int = field(default=0, init=False)  # frames put so far
+    _bad: list[int] = field(default_factory=list, init=False)  # the undecodable ones
 
     def put(self, i: int, image: np.ndarray | None) -> np.ndarray | None:
         """Store frame i as decoded (None: undecodable) and pass it on; frames come in order."""
-        if image is None or image.shape != self.frames.shape[1:]:
+        if image is None:
             self._bad.append(i)
         else:
             self.frames[i] = image
@@ -174,17 +180,3 @@ def _alive(pid: int) -> bool:
     except OSError:  # exists, another user's
         return True
     return True
-
-
-def _mtime(path: Path) -> float:
-    try:
-        return path.stat().st_mtime
-    except OSError:
-        return 0.0
-
-
-def _size(path: Path) -> int:
-    try:
-        return path.stat().st_size
-    except OSError:
-        return 0

@@ -106,20 +106,19 @@ class _Learnt:
         self.cov = p_vv - gain @ p_pv + gain @ cov @ gain.T
         self.cross = cov @ gain.T
 
-    def measure(self, m: TextureStep, dt: float) -> bool:
+    def measure(self, m: TextureStep, dt: float) -> None:
         """Kalman update by the floor texture's step over `dt`, a direct measurement of the twist times `dt`, unless
         the twist says it is impossible (the innovation beyond TEXTURE_GATE: a correlation that locked on the
-        wrong peak); True if taken."""
+        wrong peak)."""
         innovation = m.step - dt * self.mean
         s_inv = np.linalg.inv(dt**2 * self.cov + m.covariance)
         if float(innovation @ s_inv @ innovation) > TEXTURE_GATE:
-            return False
+            return
         gain = self.cov * dt @ s_inv
         self.mean = self.mean + gain @ innovation
         kept = np.eye(len(self.mean)) - dt * gain
         self.cov = kept @ self.cov
         self.cross = self.cross @ kept.T
-        return True
 
 
 @dataclass(frozen=True)
@@ -246,13 +245,12 @@ class MotionModel:
             return None
         v = self._twist.mean
         reach = bev_motion.baseline(float(np.hypot(v[0], v[1])), abs(float(v[2]))) if self.knows_velocity else 0.0
-        times = [t for t, _ in views]
-        j = next((k for k, t in enumerate(times) if frame.timestamp - t <= reach), len(times) - 1)
-        interval = frame.timestamp - times[j]
+        then, before = next(((t, bev) for t, bev in views if frame.timestamp - t <= reach), views[-1])
+        interval = frame.timestamp - then
         if interval <= 0:
             return None
         radius = 3.0 * float(np.sqrt(self._twist.cov[2, 2])) * interval
-        step, _ = bev_motion.step(views[j][1], frame.features.bev, float(v[2]) * interval, radius)
+        step, _ = bev_motion.step(before, frame.features.bev, float(v[2]) * interval, radius)
         return TextureStep(step, bev_motion.step_covariance, interval)
 
     def predict(
